@@ -49,11 +49,6 @@ TIMING_KEYS = ("wall_s", "cpu_s", "tasks", "created")
 METRICS_TIMING_KEYS = ("simulator_wall_s",)
 CANCELLED = "cancelled (another task of this configuration failed)"
 log = logging.getLogger("experiments.records")
-# A mismatching ray is accepted as a *near tie* (and the run reported, flagged) only when the
-# kernel's hit is at most this much closer than the reference's (relative) and the kernel's
-# triangle is really hit there (float64 ray-triangle test, barycentric slack below).
-NEAR_TIE_REL_T = 1e-5
-NEAR_TIE_BARY_EPS = 1e-4
 
 
 # ---- sizes and scenes ------------------------------------------------------------------------------
@@ -114,38 +109,7 @@ def view_workload(scene: str, size: Size, view: int, seed: int = 1):
 
 
 # ---- validated kernel runs ---------------------------------------------------------------------------
-def _ray_triangle_t(orig, direc, v0, v1, v2):
-    """Float64 Moeller-Trumbore: (t, u, v) of the ray's plane hit, or None if parallel."""
-    e1, e2 = v1 - v0, v2 - v0
-    p = np.cross(direc, e2)
-    det = float(np.dot(e1, p))
-    if det == 0.0:
-        return None
-    s = orig - v0
-    u = float(np.dot(s, p)) / det
-    q = np.cross(s, e1)
-    v = float(np.dot(direc, q)) / det
-    t = float(np.dot(e2, q)) / det
-    return t, u, v
-
-
-def near_tie(scene, rays, i: int, kernel_t: float, kernel_tri: int, ref_t: float, ref_tri: int) -> dict | None:
-    """Describe mismatch `i` if it is a near tie (the kernel's hit is a real hit at most
-    NEAR_TIE_REL_T closer than the reference's, e.g. two coplanar triangles sharing the edge the
-    ray passes through, where the reference culled the second leaf by its box entry), else None."""
-    if kernel_tri < 0 or ref_tri < 0 or not kernel_t <= ref_t or ref_t - kernel_t > NEAR_TIE_REL_T * abs(ref_t):
-        return None
-    v = scene.vertices[scene.faces[kernel_tri]].astype(np.float64)
-    r = _ray_triangle_t(rays[i, 0:3].astype(np.float64), rays[i, 4:7].astype(np.float64), v[0], v[1], v[2])
-    if r is None:
-        return None
-    t, a, b = r
-    eps = NEAR_TIE_BARY_EPS
-    if not (a >= -eps and b >= -eps and a + b <= 1 + eps and abs(t - kernel_t) <= NEAR_TIE_REL_T * abs(kernel_t)):
-        return None
-    ulps = int(np.float32(ref_t).view(np.int32)) - int(np.float32(kernel_t).view(np.int32))
-    return {"ray": int(i), "kernel_t": float(kernel_t), "kernel_tri": int(kernel_tri), "reference_t": float(ref_t),
-            "reference_tri": int(ref_tri), "ulps_closer": ulps}
+from traversal_programs.study import NEAR_TIE_BARY_EPS, NEAR_TIE_REL_T, near_tie  # noqa: E402,F401 (re-exported)
 
 
 def validated_view(work, v: int, kernel: str, config, generation: int, keep_per_warp: bool = False, prog=None):
@@ -154,7 +118,7 @@ def validated_view(work, v: int, kernel: str, config, generation: int, keep_per_
     `study.ValidationError` as `study.run_kernel` does."""
     from simt_sim.device import Device
     from traversal_programs import depth_first as DF
-    from traversal_programs.study import ValidationError, ViewRun, check_hits
+    from traversal_programs.study import ViewRun, check_hits_or_ties
 
     if kernel not in DF.KERNELS:
         raise ValueError(f"unknown kernel {kernel!r}; choose one of {sorted(DF.KERNELS)}")
@@ -167,25 +131,14 @@ def validated_view(work, v: int, kernel: str, config, generation: int, keep_per_
     run = DF.trace(Device(config, timing=True), spec, work.bvh, gen.rays, program=prog,
                    keep_per_warp=keep_per_warp)
     where = f"{kernel} on {work.scene_name} view {view} generation {generation}"
-    ties = []
-    try:
-        check_hits(run, gen, where)
-    except ValidationError:
-        ref = gen.reference
-        bad = np.flatnonzero((run.tri != ref.tri) | ((ref.tri >= 0) & (run.t.view(np.uint32) != ref.t.view(np.uint32))))
-        for i in bad:
-            tie = near_tie(work.scene, gen.rays, int(i), float(run.t[i]), int(run.tri[i]), float(ref.t[i]),
-                           int(ref.tri[i]))
-            if tie is None:
-                raise
-            ties.append(dict(tie, view=view))
+    ties = check_hits_or_ties(run, gen, where, work.scene, work.bvh, view)
     return ViewRun(view, work.scene_name, work.width, work.height, work.seed, gen.n_rays, [run.stats], prog.n_regs,
                    len(prog), grid=run.grid, block=run.block, ties=ties, run=run)
 
 
 def summarize_validated(kernel: str, config, generation: int, views: list, prog=None) -> dict:
     """The metrics of `run_validated` from its views (`validated_view`, in view order)."""
-    from traversal_programs.study import ProgramSize, WorkloadInfo, summarize
+    from traversal_programs.study import ProgramSize, WorkloadInfo, summarize, validation_summary
 
     if not views:
         raise ValueError(f"generation {generation} has no rays in any view")
@@ -194,14 +147,9 @@ def summarize_validated(kernel: str, config, generation: int, views: list, prog=
     prog = prog or ProgramSize(first.registers, first.instructions)
     res = summarize(info, kernel, config, generation, [s for v in views for s in v.stats], prog)
     ties = [t for v in views for t in v.ties]
+    res["validation"] = validation_summary(ties, res["rays"])
     if ties:
         res["validated"] = False
-        res["validation"] = {"status": "near_tie", "mismatches": ties,
-                             "note": f"{len(ties)} of {res['rays']} rays hit a triangle at most "
-                                     f"{max(t['ulps_closer'] for t in ties)} ulps closer than the reference's "
-                                     f"(near ties; every other ray matches bit for bit)"}
-    else:
-        res["validation"] = {"status": "exact"}
     return res
 
 

@@ -180,6 +180,27 @@ def test_705_near_tie_classification_and_scene_fallback(monkeypatch):
     far = make_rays(np.array([[5.0, 5.0, 1.0]]), np.array([[0.0, 0.0, -1.0]]))
     assert common.near_tie(scene, far, 0, float(t_closer), 0, float(t_ref), 1) is None  # triangle not hit
 
+    # A short ray far from the origin: the box test's -o/d rounding (4 x 2^-24 x |o_x/d_x|) bounds a
+    # tie, not 1e-5 relative: here |o_x/d_x| = 1000.25 / 0.01 ~ 1e5 -> 0.024 at t ~ 0.01, capped at
+    # 0.1% of t (1e-5).
+    from traversal_programs.bvh import build_bvh
+    from traversal_programs.reference import triangle_test
+    from traversal_programs.study import slab_rounding_bound
+
+    far_scene = make_scene(np.array([[1000, 0, 0], [1001, 0, 0], [1000, 1, 0], [1001, 1, 0]], np.float64),
+                           np.array([[0, 1, 2], [1, 3, 2]]), name="far")
+    bvh = build_bvh(far_scene)
+    short = make_rays(np.array([[1000.25, 0.25, 0.01]]), np.array([[0.01, 0.01, -1.0]]))
+    assert 0.02 < slab_rounding_bound(short[0]) < 0.03
+    (t0, hit0), = triangle_test(bvh, short[0], 0)  # the reference's float32 test of triangle 0
+    assert hit0 and abs(t0 - 0.01) < 1e-5
+    t_ref = t0 + np.float32(5e-6)  # 0.05% farther: beyond 1e-5 relative, within the (capped) bound
+    tie = common.near_tie(far_scene, short, 0, float(t0), 0, float(t_ref), 1, bvh)
+    assert tie is not None and tie["ulps_closer"] > 500 and tie["bound"] == pytest.approx(1e-3 * t_ref)
+    # not the t the reference's own test gives for that triangle: a kernel bug, not a tie
+    assert common.near_tie(far_scene, short, 0, float(np.nextafter(t0, np.float32(0))), 0, float(t_ref), 1, bvh) is None
+    assert common.near_tie(far_scene, short, 0, float(t0), 0, float(t0) + 5e-5, 1, bvh) is None  # 0.5%: beyond the cap
+
     import traversal_programs.scenes as scenes
 
     monkeypatch.setattr(scenes, "shared_scene_path", lambda name: None)

@@ -42,6 +42,7 @@ __all__ = [
     "HitAgreement",
     "STACK_SENTINEL",
     "ray_footprint",
+    "triangle_test",
 ]
 
 # Box exits (clamped by the current hit distance) are scaled by 1 + 2^-17 before the
@@ -171,6 +172,33 @@ def _intersect_leaf(w, wbits, k, ox, oy, oz, dx, dy, dz, tmin, hit_t, hit_row):
                     hit_row = row
         row += 3
     return hit_t, hit_row, n_tested
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _test_rows(w, wbits, rows, ray):
+    """The reference's triangle test of `ray` against each Woop row in `rows`, as
+    `_intersect_leaf` does it with no earlier hit: per row (t, hit 1/0)."""
+    out = np.zeros((len(rows), 2), np.float64)
+    for j in range(len(rows)):
+        row = rows[j]
+        t = _woop_t(w, row, ray[0], ray[1], ray[2], ray[4], ray[5], ray[6])
+        out[j, 0] = t
+        if t > ray[3] and t < ray[7]:
+            u = _woop_coord(w, row + 1, ray[0], ray[1], ray[2], ray[4], ray[5], ray[6], t)
+            if u >= _F0:
+                v = _woop_coord(w, row + 2, ray[0], ray[1], ray[2], ray[4], ray[5], ray[6], t)
+                if v >= _F0 and u + v <= _F1:
+                    out[j, 1] = 1.0
+    return out
+
+
+def triangle_test(bvh: GPUBVH, ray: np.ndarray, tri: int) -> list:
+    """What the reference's float32 triangle test gives for `ray` (one 8-float record) and scene
+    triangle `tri` wherever the BVH stores it: a list of (t as float32, hit?) per copy. A kernel
+    hit on `tri` that the reference did not report must have exactly one of these t values."""
+    rows = np.flatnonzero(bvh.tri_index == tri).astype(np.int64)  # a triangle's first row holds its index
+    res = _test_rows(bvh.tri_woop, bvh.tri_woop.view(np.uint32), rows, np.ascontiguousarray(ray, np.float32))
+    return [(np.float32(t), bool(h)) for t, h in res]
 
 
 @numba.njit(cache=True, inline="always", error_model="numpy")

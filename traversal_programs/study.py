@@ -105,7 +105,84 @@ def prepare_view(scene_spec: str, width: int, height: int, n_views: int, view: i
     return Workload(scene.name, scene, bvh, (cam,), width, height, seed, (gens,), (view,))
 
 
+# A ray whose hit differs from the reference's is accepted as a *near tie* (the run is reported,
+# flagged `validated: false`) only when the kernel's triangle is really hit (float64 ray-triangle
+# test, barycentric slack NEAR_TIE_BARY_EPS) at most a rounding bound closer than the reference's
+# hit: NEAR_TIE_REL_T relative, plus the slab test's absolute rounding. That rounding is why ties
+# exist at all: the box test's addend -o/d is rounded once (2^-24 relative), an absolute error of
+# 2^-24 |o_k / d_k| that does not shrink with t, so for a short ray far from the scene's origin
+# (generation 3: |o/d| ~ 100 at t ~ 0.005 on Sibenik) a leaf's computed entry can exceed a hit
+# that lies in the leaf by more than EXIT_SCALE's 2^-17 covers; which of two nearly coplanar
+# triangles such a ray reports then depends on the order leaves are visited (speculative,
+# dynamic-fetch and batch kernels visit them in other orders than the reference).
+NEAR_TIE_REL_T = 1e-5
+NEAR_TIE_BARY_EPS = 1e-4
+NEAR_TIE_SLAB_ULPS = 4  # roundings of -o/d allowed (one per slab, plus the fma's: 2 suffice; 4 for slack)
+# ... but never more than 0.1% of t: a nearly axis-parallel ray has a huge |o_k / d_k| on that axis
+# (1/d clamps at 2^80) and a reference that missed a hit by more than this would be broken.
+NEAR_TIE_MAX_REL_T = 1e-3
+
+
+def slab_rounding_bound(ray: np.ndarray) -> float:
+    """Absolute rounding of a box entry for `ray` (a 8-float ray record): NEAR_TIE_SLAB_ULPS x
+    2^-24 x max_k |o_k / d_k|, with 1/d clamped at 2^80 as the kernels and the reference do."""
+    o = ray[0:3].astype(np.float64)
+    d = ray[4:7].astype(np.float64)
+    d = np.where(np.abs(d) > 2.0 ** -80, d, np.copysign(2.0 ** -80, d))
+    return float(NEAR_TIE_SLAB_ULPS * 2.0 ** -24 * np.max(np.abs(o / d)))
+
+
+def _ray_triangle_t(orig, direc, v0, v1, v2):
+    """Float64 Moeller-Trumbore: (t, u, v) of the ray's plane hit, or None if parallel."""
+    e1, e2 = v1 - v0, v2 - v0
+    p = np.cross(direc, e2)
+    det = float(np.dot(e1, p))
+    if det == 0.0:
+        return None
+    s = orig - v0
+    u = float(np.dot(s, p)) / det
+    q = np.cross(s, e1)
+    v = float(np.dot(direc, q)) / det
+    t = float(np.dot(e2, q)) / det
+    return t, u, v
+
+
+def near_tie(scene, rays, i: int, kernel_t: float, kernel_tri: int, ref_t: float, ref_tri: int,
+             bvh=None) -> dict | None:
+    """Describe mismatch `i` if it is a near tie, else None. A near tie: the kernel's triangle is
+    really hit (float64 test, barycentric slack NEAR_TIE_BARY_EPS, t within the bound), closer
+    than the reference's hit by at most NEAR_TIE_REL_T relative plus `slab_rounding_bound` (two
+    nearly coplanar triangles, the reference having culled the other's leaf by its rounded box
+    entry), and, given the BVH, the reference's own float32 triangle test of that triangle
+    accepts it at exactly the kernel's t (`reference.triangle_test`): the kernel reports what the
+    reference would have, had it visited that leaf."""
+    if kernel_tri < 0 or ref_tri < 0 or not kernel_t <= ref_t:
+        return None
+    bound = min(NEAR_TIE_REL_T * abs(ref_t) + slab_rounding_bound(rays[i]), NEAR_TIE_MAX_REL_T * abs(ref_t))
+    if ref_t - kernel_t > bound:
+        return None
+    v = scene.vertices[scene.faces[kernel_tri]].astype(np.float64)
+    r = _ray_triangle_t(rays[i, 0:3].astype(np.float64), rays[i, 4:7].astype(np.float64), v[0], v[1], v[2])
+    if r is None:
+        return None
+    t, a, b = r
+    eps = NEAR_TIE_BARY_EPS
+    # the float32 Woop test's t carries the same absolute rounding as the slab test (the
+    # transformed origin), hence the same bound here
+    if not (a >= -eps and b >= -eps and a + b <= 1 + eps and abs(t - kernel_t) <= bound):
+        return None
+    if bvh is not None:
+        from .reference import triangle_test
+
+        if not any(hit and t32 == np.float32(kernel_t) for t32, hit in triangle_test(bvh, rays[i], kernel_tri)):
+            return None
+    ulps = int(np.float32(ref_t).view(np.int32)) - int(np.float32(kernel_t).view(np.int32))
+    return {"ray": int(i), "kernel_t": float(kernel_t), "kernel_tri": int(kernel_tri), "reference_t": float(ref_t),
+            "reference_tri": int(ref_tri), "ulps_closer": ulps, "bound": bound}
+
+
 def check_hits(run, gen, where: str) -> None:
+    """Raise ValidationError unless every ray's hit equals the reference's (triangle and t bits)."""
     ref = gen.reference
     bad = np.flatnonzero(run.tri != ref.tri)
     hit = ref.tri >= 0
@@ -116,6 +193,35 @@ def check_hits(run, gen, where: str) -> None:
             f"{where}: {len(bad)} rays hit a different triangle and {len(t_bad)} a different t than the "
             f"reference; first ray {i}: kernel (t={run.t[i]}, tri={run.tri[i]}), "
             f"reference (t={ref.t[i]}, tri={ref.tri[i]})")
+
+
+def check_hits_or_ties(run, gen, where: str, scene, bvh, view: int) -> list:
+    """`check_hits`, except that mismatches which are all near ties (`near_tie`) are returned
+    (each with its `view`) instead of raised; any other mismatch raises ValidationError."""
+    try:
+        check_hits(run, gen, where)
+        return []
+    except ValidationError:
+        ref = gen.reference
+        bad = np.flatnonzero((run.tri != ref.tri) | ((ref.tri >= 0) & (run.t.view(np.uint32) != ref.t.view(np.uint32))))
+        ties = []
+        for i in bad:
+            tie = near_tie(scene, gen.rays, int(i), float(run.t[i]), int(run.tri[i]), float(ref.t[i]), int(ref.tri[i]),
+                           bvh)
+            if tie is None:
+                raise
+            ties.append(dict(tie, view=view))
+        return ties
+
+
+def validation_summary(ties: list, n_rays: int) -> dict:
+    """A record's `validation` entry from its views' near ties (none: exact)."""
+    if not ties:
+        return {"status": "exact"}
+    return {"status": "near_tie", "mismatches": ties,
+            "note": f"{len(ties)} of {n_rays} rays hit a triangle at most "
+                    f"{max(t['ulps_closer'] for t in ties)} ulps closer than the reference's, within the "
+                    f"box test's rounding (near ties; every other ray matches bit for bit)"}
 
 
 @dataclass
@@ -217,7 +323,8 @@ def run_kernel_view(work: Workload, v: int, kernel: str, config: GPUConfig, gene
     else:
         run = DF.trace(dev, kernel, work.bvh, gen.rays, program=prog, keep_per_warp=keep_per_warp)
         vr.stats, vr.grid, vr.block = [run.stats], run.grid, run.block
-    check_hits(run, gen, f"{kernel} on {work.scene_name} view {view} generation {generation}")
+    vr.ties = check_hits_or_ties(run, gen, f"{kernel} on {work.scene_name} view {view} generation {generation}",
+                                 work.scene, work.bvh, view)
     if kernel in BF.VARIANTS:
         vr.breadth_first = BF.view_counts(run, work.bvh, gen)
         vr.packet_size = packet_size
@@ -235,6 +342,10 @@ def summarize_views(kernel: str, config: GPUConfig, generation: int, views: list
     prog = prog or ProgramSize(first.registers, first.instructions)
     stats = [s for v in views for s in v.stats]
     res = summarize(info, kernel, config, generation, stats, prog) | {"views": len(views)}
+    ties = [t for v in views for t in v.ties]
+    if ties:  # exact runs keep the record as it was (no `validation` entry)
+        res["validated"] = False
+        res["validation"] = validation_summary(ties, res["rays"])
     if kernel in BATCH_KERNELS:
         phases = {}
         for v in views:

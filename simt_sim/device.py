@@ -193,10 +193,7 @@ class Device:
         icfg[K.IC_NO_PROGRESS] = cfg.no_progress_cycles
         icfg[K.IC_STACK_DEPTH] = cfg.simt_stack_depth
         icfg[K.IC_REPLAYS] = int(cfg.replays and timing)
-        icfg[K.IC_L1_GLOBAL], icfg[K.IC_L1_LOCAL] = int(cfg.l1_caches_global), int(cfg.l1_caches_local)
-        icfg[K.IC_L1_LINE] = cfg.l1_line
-        icfg[K.IC_RO_ENABLED] = int(cfg.ro_enabled)
-        icfg[K.IC_RO_LINE] = cfg.l1_line if cfg.ro_via_l1 else cfg.ro_line
+        icfg[K.IC_L1_LINE] = cfg.l1_line  # the coalescing line of loads that bypass the per-SM levels
         icfg[K.IC_L2_LINE], icfg[K.IC_DRAM_INTERLEAVE], icfg[K.IC_SECTOR] = cfg.l2_line, cfg.dram_interleave, cfg.sector_bytes
         icfg[K.IC_MEM_BYTES], icfg[K.IC_LOCAL_BASE], icfg[K.IC_LOCAL_WORDS] = mem_bytes, local_base, local_words
         icfg[K.IC_SHARED_WORDS], icfg[K.IC_SHARED_BANKS], icfg[K.IC_NULL_GUARD] = shared_words, cfg.shared_banks, NULL_GUARD
@@ -225,8 +222,6 @@ class Device:
             fcfg[K.FC_II_SFU] = 32.0 / cfg.sfu_lanes_per_scheduler
             fcfg[K.FC_II_LDST] = 32.0 / cfg.ldst_lanes_per_scheduler
             fcfg[K.FC_II_CTRL] = cfg.branch_ii
-            fcfg[K.FC_L1_HIT] = cfg.l1_hit_latency
-            fcfg[K.FC_RO_HIT] = cfg.l1_hit_latency if cfg.ro_via_l1 else cfg.ro_hit_latency
             fcfg[K.FC_SHARED_LAT] = cfg.shared_latency
             fcfg[K.FC_L2_HIT], fcfg[K.FC_L2_SERVICE] = der["l2_hit"], der["l2_cycles_per_byte"]
             fcfg[K.FC_ISSUE_INTERVAL] = cfg.issue_interval
@@ -237,7 +232,7 @@ class Device:
             fcfg[K.FC_BAR_LAT] = cfg.barrier_latency
             fcfg[K.FC_LAT_MEM_FUNCTIONAL] = 1.0
             fcfg[K.FC_LEVEL_HIT + S.LEVEL_L1] = cfg.l1_hit_latency
-            fcfg[K.FC_LEVEL_HIT + S.LEVEL_RO] = fcfg[K.FC_RO_HIT]
+            fcfg[K.FC_LEVEL_HIT + S.LEVEL_RO] = cfg.l1_hit_latency if cfg.ro_via_l1 else cfg.ro_hit_latency
             fcfg[K.FC_LEVEL_HIT + S.LEVEL_L2] = der["l2_hit"]
         else:
             # functional-only: every instruction completes in one cycle, no hierarchy

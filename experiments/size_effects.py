@@ -13,6 +13,9 @@ Per scene and generation, for one view at each size (the first camera of `Size.v
   many rounds of 32 rays a warp refills from before the pool runs dry.
 
 Writes results/size_effects.json atomically; `python -m experiments.size_effects [RESULTS]`.
+`python -m experiments.size_effects --table [RESULTS]` only reads records: it writes
+RESULTS/exp1/size_comparison.md, exp1's T / I / K and Mrays/s at both sizes side by side for
+every configuration that has an ok record at both, next to the coherence measured here.
 """
 from __future__ import annotations
 
@@ -56,8 +59,55 @@ def measure(scene: str, size) -> dict:
     return out
 
 
+def comparison_table(results: Path) -> str:
+    """Markdown: exp1 at the default size against the study's size, from the records alone."""
+    def read_record(path):
+        try:
+            return json.loads(Path(path).read_text())
+        except (OSError, ValueError):
+            return None
+
+    eff = json.loads((results / "size_effects.json").read_text()) if (results / "size_effects.json").exists() else None
+    rows = []
+    for path in sorted((results / "exp1").glob(f"*_{FULL_SIZE.label}.json")):
+        full = read_record(path)
+        small_path = path.with_name(path.name.replace(FULL_SIZE.label, DEFAULT_SIZE.label))
+        if not full or full.get("status") != "ok" or not small_path.exists():
+            continue
+        small = read_record(small_path)
+        if not small or small.get("status") != "ok":
+            continue
+        p, mf, ms = full["params"], full["metrics"], small["metrics"]
+        rows.append((p["scene"], p["generation"], p["kernel"], ms, mf))
+    order = {k: i for i, k in enumerate(("while_while", "speculative_1", "speculative_2", "speculative_3",
+                                         "dynamic_fetch_25", "dynamic_fetch_50", "dynamic_fetch_75"))}
+    rows.sort(key=lambda r: (r[0], r[1], order.get(r[2], 99)))
+    out = [f"exp1 (GTX680): {DEFAULT_SIZE.label} -> {FULL_SIZE.label} rays, per configuration with ok records at "
+           "both sizes. T / I / K: SIMT efficiency of traversal, intersection and the whole kernel. Spread: "
+           "distinct BVH node lines a warp's 32 rays read / lines one ray reads (1: one path, 32: nothing shared; "
+           "view 0, `size_effects.json`).", "",
+           "| scene | gen | kernel | T | I | K | Mrays/s | node-line spread |",
+           "|---|---:|---|---|---|---|---|---|"]
+    for scene, gen, kernel, ms, mf in rows:
+        a, b = ms["simt_efficiency"], mf["simt_efficiency"]
+        cell = lambda k: f"{a[k]:.3f} -> {b[k]:.3f} ({100 * (b[k] - a[k]):+.1f})"  # noqa: E731
+        spread = ""
+        if eff and scene in eff["sizes"].get(DEFAULT_SIZE.label, {}):
+            spread = (f"{eff['sizes'][DEFAULT_SIZE.label][scene][str(gen)]['warp_spread']:.2f} -> "
+                      f"{eff['sizes'][FULL_SIZE.label][scene][str(gen)]['warp_spread']:.2f}")
+        out.append(f"| {scene} | {gen} | {kernel} | {cell('traversal')} | {cell('intersection')} | {cell('kernel')} | "
+                   f"{ms['mrays_per_s']:.1f} -> {mf['mrays_per_s']:.1f} | {spread} |")
+    return "\n".join(out) + "\n"
+
+
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else argv
+    if argv and argv[0] == "--table":
+        results = Path(argv[1] if len(argv) > 1 else "results")
+        text = comparison_table(results)
+        (results / "exp1" / "size_comparison.md").write_text(text)
+        print(text)
+        return 0
     results = Path(argv[0] if argv else "results")
     res = {"note": __doc__.split("\n\n")[0], "sizes": {}}
     t0 = time.process_time()

@@ -7,10 +7,15 @@ the simulation) are not emitted at all.
 
 `unit` compiles a unit as a function of its own (called: memory levels, once per transaction);
 `inline_unit` inlines it into its caller at numba-IR level (the hot units of the cycle loop).
+With SIMT_SIM_NOINLINE=1 in the environment inline units stay functions of their own, so that a
+profiler can name them (experiments/profile_engine.py; about 2x slower: use a separate
+NUMBA_CACHE_DIR, as that script does, because numba's cache does not key on this switch).
 """
 from __future__ import annotations
+
+import os
 
 from numba import njit
 
 unit = njit(cache=True, _nrt=False)
-inline_unit = njit(cache=True, _nrt=False, inline="always")
+inline_unit = unit if os.environ.get("SIMT_SIM_NOINLINE") == "1" else njit(cache=True, _nrt=False, inline="always")

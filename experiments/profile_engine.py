@@ -1,0 +1,197 @@
+"""Where the engine's time goes: a sampling profile of the jitted cycle loop with Linux `perf`.
+
+perf samples numba's JIT code but cannot name it (anonymous memory, no perf map). This script
+runs the `simt-sim bench` workload (divergent loop, GTX590, timing mode) in a child process that
+reports the machine-code address of `engine.simulate` and of every engine and memory unit linked
+into it (`library.get_pointer_to_function`), attaches `perf record -e cpu-clock` to it while it
+runs the launches, and attributes every sample to the unit whose code holds it.
+
+With `--noinline` the hot units are compiled as functions of their own (jit.inline_unit without
+inline="always", in a separate numba cache directory), so samples land in named units; that
+build runs about 2x slower (call overhead), so its shares are indicative. Without it (the real
+build, one function) the samples are binned by code address and the hottest stretches printed
+as disassembly (`objdump`), to be read against the source.
+
+    python -m experiments.profile_engine [--noinline] [--blocks 480] [--launches 4] [--out FILE]
+
+Needs `perf` and `objdump` on PATH and permission to attach (perf_event_paranoid <= 1 or root).
+"""
+from __future__ import annotations
+
+import argparse
+import bisect
+import collections
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+
+def _child(blocks: int, launches: int, info_path: str) -> None:
+    """Compile, report code addresses, wait for perf, run the launches."""
+    import ctypes
+
+    import numba
+    import numpy as np
+
+    from simt_sim import engine, memory
+    from simt_sim.bench import bench_kernel
+    from simt_sim.config import preset
+    from simt_sim.device import Device
+
+    prog = bench_kernel(False)
+    dev = Device(preset("GTX590"), timing=True)
+    table = dev.upload(np.arange(1 << 16, dtype=np.uint32) * np.uint32(2654435761))
+    out = dev.malloc(4 * blocks * 256)
+    args = {"table": table, "out": out, "mask": (1 << 16) - 1}
+    dev.launch(prog, 1, 32, args)  # compile or load the cache
+    cres = next(iter(engine.simulate.overloads.values()))
+    lib = cres.library
+    syms = []
+    for mod in (engine, memory):
+        for name in dir(mod):
+            d = getattr(mod, name)
+            if isinstance(d, numba.core.registry.CPUDispatcher):
+                for c in d.overloads.values():
+                    try:
+                        syms.append((lib.get_pointer_to_function(c.fndesc.llvm_func_name), name))
+                    except Exception:  # noqa: BLE001 - not linked into simulate's library
+                        pass
+    entry = lib.get_pointer_to_function(cres.fndesc.llvm_func_name)
+    code = ctypes.string_at(entry, 1 << 20)  # the entry's code and what follows it
+    Path(info_path + ".bin").write_bytes(code)
+    Path(info_path).write_text(json.dumps({"pid": os.getpid(), "entry": entry,
+                                           "symbols": sorted((a, n) for a, n in set(syms) if a)}))
+    while not Path(info_path + ".go").exists():
+        time.sleep(0.05)
+    c0 = time.process_time()
+    for _ in range(launches):
+        st = dev.launch(prog, blocks, 256, args)
+    cpu = time.process_time() - c0
+    Path(info_path + ".done").write_text(json.dumps({"cpu_s": cpu, "warp_insts": launches * st.total("warp_insts")}))
+
+
+def profile(noinline: bool = False, blocks: int = 480, launches: int = 4) -> dict:
+    for tool in ("perf", "objdump"):
+        if shutil.which(tool) is None:
+            raise RuntimeError(f"profile_engine needs `{tool}` on PATH")
+    work = Path(tempfile.mkdtemp(prefix="simt-profile-"))
+    info = str(work / "info.json")
+    env = dict(os.environ)
+    if noinline:
+        env["SIMT_SIM_NOINLINE"] = "1"
+        env["NUMBA_CACHE_DIR"] = str(work / "numba-cache")  # never mix with the inlined build's cache
+    child = subprocess.Popen([sys.executable, "-m", "experiments.profile_engine", "--child", info,
+                              "--blocks", str(blocks), "--launches", str(launches)], env=env,
+                             cwd=Path(__file__).resolve().parents[1])
+    while not Path(info).exists():
+        if child.poll() is not None:
+            raise RuntimeError(f"the profiled process exited with {child.returncode} before starting")
+        time.sleep(0.5)
+    meta = json.loads(Path(info).read_text())
+    data = work / "perf.data"
+    rec = subprocess.Popen(["perf", "record", "-q", "-e", "cpu-clock", "-F", "2000", "-p", str(meta["pid"]),
+                            "-o", str(data)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    time.sleep(1.0)
+    Path(info + ".go").write_text("")
+    child.wait()
+    rec.send_signal(2)
+    _, err = rec.communicate(timeout=60)
+    if not data.exists():
+        raise RuntimeError(f"perf record wrote nothing: {err.decode(errors='replace')[-500:]}")
+    done = json.loads(Path(info + ".done").read_text())
+    ips, where = [], []
+    for ln in subprocess.run(["perf", "script", "-i", str(data), "-F", "ip,sym,dso"], capture_output=True,
+                             text=True).stdout.splitlines():
+        parts = ln.split(None, 1)
+        if parts:
+            ips.append(int(parts[0], 16))
+            where.append(parts[1].strip() if len(parts) > 1 else "")
+    entry = meta["entry"]
+    syms = [(a, n) for a, n in meta["symbols"]]
+    addrs = [a for a, _ in syms]
+    by_unit, outside = collections.Counter(), collections.Counter()
+    for ip, w in zip(ips, where):
+        i = bisect.bisect_right(addrs, ip) - 1
+        if i >= 0 and ip - addrs[i] < (1 << 20):
+            by_unit[syms[i][1]] += 1
+        else:
+            by_unit["outside the engine's code"] += 1
+            outside[w] += 1
+    n = max(1, len(ips))
+    res = {"build": "noinline" if noinline else "inlined", "samples": len(ips), "cpu_s": done["cpu_s"],
+           "warp_insts_per_cpu_s": done["warp_insts"] / done["cpu_s"],
+           "by_unit": {k: v / n for k, v in by_unit.most_common()},
+           "outside": {k: v / n for k, v in outside.most_common(12)},  # perf's symbol and object
+           "command": "python -m experiments.profile_engine" + (" --noinline" if noinline else "")}
+    if not noinline:
+        res["hot_stretches"] = _hot_stretches(work / "info.json.bin", entry, ips)
+    shutil.rmtree(work, ignore_errors=True)
+    return res
+
+
+def _hot_stretches(code_bin: Path, entry: int, ips: list, n_top: int = 8, window: int = 48) -> list:
+    """The hottest runs of `window` instructions of simulate's code, with their disassembly."""
+    import re
+
+    asm = subprocess.run(["objdump", "-D", "-b", "binary", "-mi386:x86-64", f"--adjust-vma={entry}",
+                          str(code_bin)], capture_output=True, text=True).stdout
+    lines = []
+    for ln in asm.splitlines():
+        m = re.match(r"\s*([0-9a-f]+):\t[0-9a-f ]+\t(.*)", ln)
+        if m:
+            lines.append((int(m.group(1), 16), m.group(2).strip()))
+    addr = [a for a, _ in lines]
+    end = entry + code_bin.stat().st_size
+    hits = collections.Counter()
+    for ip in ips:
+        i = bisect.bisect_right(addr, ip) - 1
+        if i >= 0 and entry <= ip < end:
+            hits[i] += 1
+    n = max(1, len(ips))
+    per = [hits.get(i, 0) for i in range(len(lines))]
+    sums = [(sum(per[i:i + window]), i) for i in range(0, len(lines), window // 4)]
+    out, taken = [], []
+    for s, i in sorted(sums, reverse=True):
+        if any(abs(i - j) < window for j in taken):
+            continue
+        taken.append(i)
+        out.append({"offset": lines[i][0] - entry, "share": s / n,
+                    "code": [f"{per[k]:5d}  {lines[k][1]}" for k in range(i, min(i + window, len(lines)))]})
+        if len(out) >= n_top:
+            break
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--noinline", action="store_true", help="units as separate functions (named samples)")
+    ap.add_argument("--blocks", type=int, default=480)
+    ap.add_argument("--launches", type=int, default=4)
+    ap.add_argument("--out", help="write the profile as JSON here")
+    ap.add_argument("--child", help=argparse.SUPPRESS)
+    a = ap.parse_args(argv)
+    if a.child:
+        _child(a.blocks, a.launches, a.child)
+        return 0
+    res = profile(a.noinline, a.blocks, a.launches)
+    print(f"{res['build']} build: {res['samples']} samples, {res['warp_insts_per_cpu_s'] / 1e6:.2f} M warp "
+          f"instructions per CPU second")
+    for unit, share in res["by_unit"].items():
+        print(f"  {100 * share:5.1f}%  {unit}")
+    for w, share in res["outside"].items():
+        print(f"          {100 * share:5.1f}%  outside: {w}")
+    for h in res.get("hot_stretches", []):
+        print(f"\n--- simulate+{h['offset']:#x}: {100 * h['share']:.1f}% of samples")
+        print("\n".join(h["code"]))
+    if a.out:
+        Path(a.out).write_text(json.dumps(res, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

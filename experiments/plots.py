@@ -128,10 +128,11 @@ def _notes(records) -> list[str]:
         notes.append(f"- Note: {n}.")
     ties = [r for r in records if _ok(r) and r.get("metrics", {}).get("validation", {}).get("status") == "near_tie"]
     if ties:
-        notes.append(f"- {TIE} hits differ from the reference traversal in a few near-tie rays (the kernel's hit is "
-                     f"a real hit a few ulps closer than the reference's: two coplanar triangles sharing the edge "
-                     f"the ray passes through, the reference culled the second leaf by its box entry); every other "
-                     f"ray matches bit for bit. Affected: " +
+        notes.append(f"- {TIE} hits differ from the reference traversal in a few near-tie rays (the kernel reports a "
+                     f"triangle that the reference's own triangle test hits at exactly the kernel's t, closer than "
+                     f"the reference's hit by less than the box test's rounding: two coplanar triangles, whose "
+                     f"second leaf the reference culled by its rounded box entry; docs/experiments.md, "
+                     f"'Validation'); every other ray matches bit for bit. Affected: " +
                      "; ".join(f"{r['config']} ({_tie_words(r)})" for r in ties) + ".")
     bad = [r for r in records if not _ok(r)]
     if bad:

@@ -213,6 +213,39 @@ def test_705_near_tie_classification_and_scene_fallback(monkeypatch):
     assert jobs[0].params["scene_note"] == note
 
 
+def test_707_check_hits_or_ties_and_the_record_entry():
+    """Every validation path (depth-first, batch, breadth-first) goes through check_hits_or_ties:
+    exact hits -> no ties; a near tie -> listed with its view; anything else raises."""
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from traversal_programs.bvh import build_bvh
+    from traversal_programs.rays import make_rays
+    from traversal_programs.reference import triangle_test
+    from traversal_programs.scenes import make_scene
+    from traversal_programs.study import ValidationError, check_hits_or_ties, validation_summary
+
+    scene = make_scene(np.array([[1000, 0, 0], [1001, 0, 0], [1000, 1, 0], [1001, 1, 0]], np.float64),
+                       np.array([[0, 1, 2], [1, 3, 2]]), name="far")
+    bvh = build_bvh(scene)
+    rays = make_rays(np.array([[1000.25, 0.25, 0.01]] * 2), np.array([[0.01, 0.01, -1.0]] * 2))
+    (t0, _), = triangle_test(bvh, rays[0], 0)
+    ref = SimpleNamespace(t=np.array([t0, t0 + np.float32(5e-6)], np.float32), tri=np.array([0, 1], np.int32))
+    gen = SimpleNamespace(rays=rays, reference=ref)
+    exact = SimpleNamespace(t=ref.t.copy(), tri=ref.tri.copy())
+    assert check_hits_or_ties(exact, gen, "w", scene, bvh, 3) == []
+    tie_run = SimpleNamespace(t=np.array([t0, t0], np.float32), tri=np.array([0, 0], np.int32))  # ray 1: tri 0 closer
+    ties = check_hits_or_ties(tie_run, gen, "w", scene, bvh, 3)
+    assert [(t["ray"], t["view"], t["kernel_tri"], t["reference_tri"]) for t in ties] == [(1, 3, 0, 1)]
+    v = validation_summary(ties, 2)
+    assert v["status"] == "near_tie" and v["mismatches"] == ties and "1 of 2 rays" in v["note"]
+    assert validation_summary([], 2) == {"status": "exact"}
+    miss = SimpleNamespace(t=np.array([t0, np.inf], np.float32), tri=np.array([0, -1], np.int32))  # a lost hit
+    with pytest.raises(ValidationError, match="1 rays hit a different triangle"):
+        check_hits_or_ties(miss, gen, "w", scene, bvh, 3)
+
+
 def test_706_run_validated_equals_run_kernel():
     from simt_sim.config import preset
     from traversal_programs.study import run_kernel

@@ -456,7 +456,6 @@ def plot_exp4(results: Path) -> str | None:
     return "\n".join(out)
 
 
-# ---- driver -------------------------------------------------------------------------------------------------
 # ---- experiment 5 -------------------------------------------------------------------------------------------
 def plot_exp5(results: Path) -> str | None:
     records = load_results(results, "exp5")

@@ -26,7 +26,7 @@ from pathlib import Path
 
 from simt_sim.stats import write_json_atomic
 
-from .common import FULL_SIZE
+from .common import FULL_SIZE, load_results
 from .exp1_simt_efficiency import DEFAULT_SIZE
 
 
@@ -61,20 +61,13 @@ def measure(scene: str, size) -> dict:
 
 def comparison_table(results: Path) -> str:
     """Markdown: exp1 at the default size against the study's size, from the records alone."""
-    def read_record(path):
-        try:
-            return json.loads(Path(path).read_text())
-        except (OSError, ValueError):
-            return None
-
     eff = json.loads((results / "size_effects.json").read_text()) if (results / "size_effects.json").exists() else None
+    records = {r["_file"]: r for r in load_results(results, "exp1")}
     rows = []
-    for path in sorted((results / "exp1").glob(f"*_{FULL_SIZE.label}.json")):
-        full = read_record(path)
-        small_path = path.with_name(path.name.replace(FULL_SIZE.label, DEFAULT_SIZE.label))
-        if not full or full.get("status") != "ok" or not small_path.exists():
+    for name, full in records.items():
+        if not name.endswith(f"_{FULL_SIZE.label}.json") or full.get("status") != "ok":
             continue
-        small = read_record(small_path)
+        small = records.get(name.replace(FULL_SIZE.label, DEFAULT_SIZE.label))
         if not small or small.get("status") != "ok":
             continue
         p, mf, ms = full["params"], full["metrics"], small["metrics"]

@@ -246,6 +246,20 @@ def test_707_check_hits_or_ties_and_the_record_entry():
         check_hits_or_ties(miss, gen, "w", scene, bvh, 3)
 
 
+def test_708_size_comparison_reads_the_committed_records():
+    """The exp1 size table pairs each full-size record with its default-size one (committed
+    results: Sibenik while-while gen 1, T 0.639 at 2x192x128 -> 0.839 at 3x1024x768, spread from
+    size_effects.json 1.66 -> 1.11)."""
+    from pathlib import Path
+
+    from experiments.size_effects import comparison_table
+
+    text = comparison_table(Path(__file__).resolve().parents[1] / "results")
+    row = next(ln for ln in text.splitlines() if ln.startswith("| sibenik | 1 | while_while |"))
+    assert "0.639 -> 0.839 (+20.0)" in row and "1.66 -> 1.11" in row
+    assert sum(ln.startswith("| conference |") for ln in text.splitlines()) == 21
+
+
 def test_706_run_validated_equals_run_kernel():
     from simt_sim.config import preset
     from traversal_programs.study import run_kernel

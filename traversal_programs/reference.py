@@ -156,39 +156,42 @@ def _woop_coord(w, row, ox, oy, oz, dx, dy, dz, t):
 
 
 @numba.njit(cache=True, inline="always", error_model="numpy")
+def _triangle_hit(w, row, ox, oy, oz, dx, dy, dz, tmin, hit_t):
+    """(t, hit) of the triangle at `row`: hit when tmin < t < hit_t and the barycentrics pass."""
+    t = _woop_t(w, row, ox, oy, oz, dx, dy, dz)
+    if t > tmin and t < hit_t:
+        u = _woop_coord(w, row + 1, ox, oy, oz, dx, dy, dz, t)
+        if u >= _F0:
+            v = _woop_coord(w, row + 2, ox, oy, oz, dx, dy, dz, t)
+            if v >= _F0 and u + v <= _F1:
+                return t, True
+    return t, False
+
+
+@numba.njit(cache=True, inline="always", error_model="numpy")
 def _intersect_leaf(w, wbits, k, ox, oy, oz, dx, dy, dz, tmin, hit_t, hit_row):
     """Test the triangles of the leaf at row k. Returns (hit_t, hit_row, n_tested)."""
     row = k
     n_tested = 0
     while wbits[row, 0] != _TERMINATOR:
         n_tested += 1
-        t = _woop_t(w, row, ox, oy, oz, dx, dy, dz)
-        if t > tmin and t < hit_t:
-            u = _woop_coord(w, row + 1, ox, oy, oz, dx, dy, dz, t)
-            if u >= _F0:
-                v = _woop_coord(w, row + 2, ox, oy, oz, dx, dy, dz, t)
-                if v >= _F0 and u + v <= _F1:
-                    hit_t = t
-                    hit_row = row
+        t, hit = _triangle_hit(w, row, ox, oy, oz, dx, dy, dz, tmin, hit_t)
+        if hit:
+            hit_t = t
+            hit_row = row
         row += 3
     return hit_t, hit_row, n_tested
 
 
 @numba.njit(cache=True, error_model="numpy")
-def _test_rows(w, wbits, rows, ray):
+def _test_rows(w, rows, ray):
     """The reference's triangle test of `ray` against each Woop row in `rows`, as
     `_intersect_leaf` does it with no earlier hit: per row (t, hit 1/0)."""
     out = np.zeros((len(rows), 2), np.float64)
     for j in range(len(rows)):
-        row = rows[j]
-        t = _woop_t(w, row, ray[0], ray[1], ray[2], ray[4], ray[5], ray[6])
+        t, hit = _triangle_hit(w, rows[j], ray[0], ray[1], ray[2], ray[4], ray[5], ray[6], ray[3], ray[7])
         out[j, 0] = t
-        if t > ray[3] and t < ray[7]:
-            u = _woop_coord(w, row + 1, ray[0], ray[1], ray[2], ray[4], ray[5], ray[6], t)
-            if u >= _F0:
-                v = _woop_coord(w, row + 2, ray[0], ray[1], ray[2], ray[4], ray[5], ray[6], t)
-                if v >= _F0 and u + v <= _F1:
-                    out[j, 1] = 1.0
+        out[j, 1] = 1.0 if hit else 0.0
     return out
 
 
@@ -197,7 +200,7 @@ def triangle_test(bvh: GPUBVH, ray: np.ndarray, tri: int) -> list:
     triangle `tri` wherever the BVH stores it: a list of (t as float32, hit?) per copy. A kernel
     hit on `tri` that the reference did not report must have exactly one of these t values."""
     rows = np.flatnonzero(bvh.tri_index == tri).astype(np.int64)  # a triangle's first row holds its index
-    res = _test_rows(bvh.tri_woop, bvh.tri_woop.view(np.uint32), rows, np.ascontiguousarray(ray, np.float32))
+    res = _test_rows(bvh.tri_woop, rows, np.ascontiguousarray(ray, np.float32))
     return [(np.float32(t), bool(h)) for t, h in res]
 
 

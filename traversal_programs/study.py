@@ -26,6 +26,7 @@ from . import breadth_first as BF
 from . import depth_first as DF
 from .bvh import build_bvh
 from .rays import ray_generations
+from .reference import triangle_test
 from .scenes import camera_views, load_scene
 
 
@@ -172,8 +173,6 @@ def near_tie(scene, rays, i: int, kernel_t: float, kernel_tri: int, ref_t: float
     if not (a >= -eps and b >= -eps and a + b <= 1 + eps and abs(t - kernel_t) <= bound):
         return None
     if bvh is not None:
-        from .reference import triangle_test
-
         if not any(hit and t32 == np.float32(kernel_t) for t32, hit in triangle_test(bvh, rays[i], kernel_tri)):
             return None
     ulps = int(np.float32(ref_t).view(np.int32)) - int(np.float32(kernel_t).view(np.int32))

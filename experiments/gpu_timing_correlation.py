@@ -55,6 +55,10 @@ BATCH_BUFFER_PER_RAY, BATCH_FIRST_LIMIT = 8, 2  # as traversal_programs.batch.tr
 SENTINEL = 0x76543210
 STACK_WORDS = 64
 SIMULATED_SMS = 8  # the simulator runs this many SMs' share of the rays (docs/hardware_correlation.md)
+# the simulated programs' slab test in two-operand min/max, as nvcc compiles the CUDA ports for sm_90
+# (12 FMNMX per child box; the study's Kepler form has 3-operand vmin/vmax: 8), so that the two sides
+# execute the same arithmetic instruction for instruction (depth_first.build_kernel)
+TWO_OPERAND_MINMAX = True
 TIMED_LAUNCHES = 9
 BATCH_REPEATS = 3
 
@@ -820,19 +824,21 @@ def simulate_one(args) -> tuple:
     t0 = time.time()
     if kernel in BATCH:
         variant = {"batch": "plain", "batch_warp": "warp", "batch_25": "25", "batch_50": "50"}[kernel]
-        orig = BT.programs(variant)
+        orig = BT.programs(variant, TWO_OPERAND_MINMAX)
         cuda_name = BATCH[kernel]
         bps = meas["blocks_per_sm"][cuda_name]
         prog_regs = max(p.n_regs for p in orig.values())
         cfg = scaled_preset(gpu_name, n_sm, bps, prog_regs)
         relabeled = {k: _relabel_memory(p) for k, p in orig.items()}
-        BT.PROGRAMS[variant] = relabeled
+        pkey = (variant, True) if TWO_OPERAND_MINMAX else variant
+        BT.PROGRAMS[pkey] = relabeled
         try:
             dev = warm_device(cfg)
             addrs = DF.upload_scene(dev, work.bvh)
-            run = BT.trace_batch(dev, work.bvh, rays, scene_addrs=addrs, collect=variant)
+            run = BT.trace_batch(dev, work.bvh, rays, scene_addrs=addrs, collect=variant,
+                                 two_operand_minmax=TWO_OPERAND_MINMAX)
         finally:
-            BT.PROGRAMS[variant] = orig
+            BT.PROGRAMS[pkey] = orig
         stats = [st for _, st in run.launches]
         progs = [relabeled[ph] for ph, _ in run.launches]
         origs = [orig[ph] for ph, _ in run.launches]
@@ -840,7 +846,7 @@ def simulate_one(args) -> tuple:
                  "cycles_by_phase": {ph: sum(st.cycles for p2, st in run.launches if p2 == ph)
                                      for ph in ("collect", "compact", "intersect")}}
     else:
-        orig = DF.build_kernel(kernel)
+        orig = DF.build_kernel(kernel, two_operand_minmax=TWO_OPERAND_MINMAX)
         prog = _relabel_memory(orig)
         bps = meas["blocks_per_sm"][kernel]
         cfg = scaled_preset(gpu_name, n_sm, bps, orig.n_regs)
@@ -855,6 +861,7 @@ def simulate_one(args) -> tuple:
     occ = stats[0].occupancy
     rec = sim_metrics(stats, progs, origs, len(idx) * full_sms / n_sm)
     rec |= {"gpu": gpu_name, "n_sm": n_sm, "full_sms": full_sms, "rays": int(len(idx)), "validated": True,
+            "two_operand_minmax": TWO_OPERAND_MINMAX,
             "config": {k: cfg.to_dict()[k] for k in ("alu_lanes_per_scheduler", "l2_bank_bytes_per_cycle",
                                                       "dram_bytes_per_cycle", "registers_per_sm", "mshrs_per_sm")},
             "blocks_per_sm": occ["blocks_per_sm"], "theoretical_occupancy": occ["theoretical_occupancy"],

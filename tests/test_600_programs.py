@@ -207,3 +207,44 @@ def test_613_leaf_collection_lanes_never_wait_at_a_leaf():
     warp, threads = first_pass_steps(rays)
     assert threads == sum(w for w, _ in alone)  # the same steps in total
     assert warp == max(w for w, _ in alone)  # and the warp runs only its longest lane's steps
+
+
+@pytest.mark.parametrize("kernel", ["while_while", "speculative_2", "dynamic_fetch_50", "batch", "batch_25"])
+def test_614_two_operand_minmax_form_is_the_same_traversal(kernel):
+    """The slab test without 3-operand min/max (the form nvcc emits for Hopper, used by the H100
+    correlation) decomposes imax3 / imin3 / vminmax / vmaxmin exactly: the same hits bit for bit,
+    the same per-lane work, and per child box 2 bounds x (6 - 4) = 4 more instructions, so an
+    inner-node step has 8 more (49 -> 57) and every warp executes 8 x its inner steps more."""
+    from traversal_programs import batch as BT
+
+    assert DF.instruction_counts(None)["inner_node_step"] + 8 == \
+        DF.instruction_counts(None, two_operand_minmax=True)["inner_node_step"] == 57
+    work = _work("default")
+    for g in (1, 3):
+        gen = work.rays(0, g)
+        runs = []
+        for two in (False, True):
+            dev = Device(SMALL)
+            if kernel.startswith("batch"):
+                variant = {"batch": "plain", "batch_25": "25"}[kernel]
+                prog = BT.programs(variant, two)["collect"]
+                run = BT.trace_batch(dev, work.bvh, gen.rays, collect=variant, two_operand_minmax=two)
+                stats = run.phase_stats("collect")
+            else:
+                prog = DF.build_kernel(kernel, two_operand_minmax=two)
+                run = DF.trace(dev, kernel, work.bvh, gen.rays, program=prog)
+                stats = [run.stats]
+            check_hits(run, gen, f"{kernel} two_operand_minmax={two}")
+            step = _first_pc(prog, "ld.ro.v4", "traversal", imm=0)
+            runs.append(dict(tri=run.tri, t=run.t.view(np.uint32),
+                             steps=sum(int(s.per_pc["warp_insts"][step]) for s in stats),
+                             step_lanes=sum(int(s.per_pc["thread_insts"][step]) for s in stats),
+                             warp_insts=sum(int(s.per_pc["warp_insts"].sum()) for s in stats)))
+        three, two = runs
+        assert np.array_equal(three["tri"], two["tri"]) and np.array_equal(three["t"], two["t"])
+        if kernel in ("while_while", "speculative_2", "batch"):
+            # rays sit in fixed warps (no atomic ray counter whose order follows the timing), so
+            # every warp takes the same steps with the same lanes
+            assert three["step_lanes"] == two["step_lanes"] > 0
+            assert three["steps"] == two["steps"]
+            assert two["warp_insts"] - three["warp_insts"] == 8 * two["steps"]

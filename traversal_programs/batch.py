@@ -64,13 +64,13 @@ def _load_ray(b, r, ray):
     DF.derive_ray_registers(b, r)  # -o for the triangle test, or 1/d and -o/d for the box test
 
 
-def build_collect() -> Program:
+def build_collect(two_operand_minmax: bool = False) -> Program:
     b = KernelBuilder("batch_collect")
     b.declare_params("rays", "nodes", "state", "stacks", "n_rays", "active", "n_active", "cand", "slice",
                      "limit", "cand_count")
     with b.region("fetch"):
         nodes = b.param("nodes")
-        r = DF._Ray(b, 0, triangles=False)
+        r = DF._Ray(b, 0, triangles=False, two_operand_minmax=two_operand_minmax)
         cand = b.reg()
         r.stack_column = b.reg()
         with b.scope():  # the slot index and state address are recomputed at the end (registers)
@@ -133,7 +133,7 @@ def _store_collect_state(b: KernelBuilder, r, slot, count, guard=None):
         b.st("global", b.imad(slot, 4, b.param("cand_count")), count, guard=guard)
 
 
-def build_collect_persistent(fetch_threshold: int) -> Program:
+def build_collect_persistent(fetch_threshold: int, two_operand_minmax: bool = False) -> Program:
     """Leaf collection in persistent warps that take active-list slots from a global counter:
     fetch_threshold 0 refills a warp when its last lane finishes ("per warp"), k > 0 refills as
     soon as fewer than k lanes are still collecting (dynamic fetch, as in the study)."""
@@ -142,7 +142,7 @@ def build_collect_persistent(fetch_threshold: int) -> Program:
                      "limit", "cand_count", "counters")
     with b.region("fetch"):
         nodes = b.param("nodes")
-        r = DF._Ray(b, 0, triangles=False)
+        r = DF._Ray(b, 0, triangles=False, two_operand_minmax=two_operand_minmax)
         cand = b.reg()
         r.stack_column = b.reg()
         r.stack_space = "global"
@@ -263,25 +263,31 @@ PROGRAMS: dict = {}
 COLLECT_VARIANTS = {"plain": None, "warp": 0, "25": 8, "50": 16}
 
 
-def programs(collect: str = "plain") -> dict:
+def programs(collect: str = "plain", two_operand_minmax: bool = False) -> dict:
+    """The three programs of a leaf-collection variant, built once (PROGRAMS, keyed by variant, and
+    by (variant, True) for the two-operand min/max form of depth_first.build_kernel)."""
     if collect not in COLLECT_VARIANTS:
         raise ValueError(f"unknown leaf-collection variant {collect!r}; choose one of {list(COLLECT_VARIANTS)}")
-    if collect not in PROGRAMS:
+    k = (collect, True) if two_operand_minmax else collect
+    if k not in PROGRAMS:
         th = COLLECT_VARIANTS[collect]
-        PROGRAMS[collect] = dict(collect=build_collect() if th is None else build_collect_persistent(th),
-                                 compact=PROGRAMS.get("plain", {}).get("compact") or build_compact(),
-                                 intersect=PROGRAMS.get("plain", {}).get("intersect") or build_intersect())
-    return PROGRAMS[collect]
+        PROGRAMS[k] = dict(collect=build_collect(two_operand_minmax) if th is None
+                           else build_collect_persistent(th, two_operand_minmax),
+                           compact=PROGRAMS.get("plain", {}).get("compact") or build_compact(),
+                           intersect=PROGRAMS.get("plain", {}).get("intersect") or build_intersect())
+    return PROGRAMS[k]
 
 
 def trace_batch(dev, bvh, rays: np.ndarray, block: int = 64, buffer_per_ray: int = 8, first_limit: int = 2,
-                max_passes: int = 10_000, scene_addrs=None, collect: str = "plain") -> BatchRun:
+                max_passes: int = 10_000, scene_addrs=None, collect: str = "plain",
+                two_operand_minmax: bool = False) -> BatchRun:
     """Run batch tracing on Device `dev`; returns hits and the statistics of every launch.
     collect: "plain", "warp" (persistent leaf collection refilled per warp), "25"/"50" (dynamic
-    fetch below 25% / 50% active lanes). Rays are checked by `rays.validate_rays` (the
-    reference's check and message)."""
+    fetch below 25% / 50% active lanes). two_operand_minmax: leaf collection's slab test as nvcc
+    compiles it for Volta and later (depth_first.build_kernel). Rays are checked by
+    `rays.validate_rays` (the reference's check and message)."""
     rays = validate_rays(rays)
-    progs = programs(collect)
+    progs = programs(collect, two_operand_minmax)
     persistent = COLLECT_VARIANTS[collect] is not None
     n = len(rays)
     if n == 0:

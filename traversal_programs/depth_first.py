@@ -68,10 +68,12 @@ class _Ray:
     """Registers of one ray's traversal state."""
 
     def __init__(self, b: KernelBuilder, n_slots: int, boxes: bool = True, triangles: bool = True,
-                 stack: bool = True):
+                 stack: bool = True, two_operand_minmax: bool = False):
         """boxes / triangles / stack: allocate the registers the box test / triangle test /
         traversal stack need (the batch-tracing kernels do only one of the first two, the
-        breadth-first intersection kernel has no stack)."""
+        breadth-first intersection kernel has no stack). two_operand_minmax: the slab test's
+        spans in two-operand min/max (child_span)."""
+        self.two_operand_minmax = two_operand_minmax
         self.ot = b.vreg(4)  # ox, oy, oz, tmin: loaded straight from the ray record
         self.dt = b.vreg(4)  # dx, dy, dz, hit_t (starts as tmax)
         self.o = list(self.ot)[:3]
@@ -154,8 +156,14 @@ def child_span(b: KernelBuilder, r: _Ray, xy, z_lo, z_hi, cmin, cmax):
         loz, hiz = b.ffma(z_lo, iz, nz), b.ffma(z_hi, iz, nz)
         # entry = max(min x, min y, max(min z, tmin)); exit = min(max x, max y, min(max z, hit_t));
         # the int-compare min/max of float bits decides exactly here because tmin, hit_t >= 0
-        b.imax3(b.fmin(lox, hix), b.fmin(loy, hiy), b.vminmax(loz, hiz, r.tmin), out=cmin)
-        b.imin3(b.fmax(lox, hix), b.fmax(loy, hiy), b.vmaxmin(loz, hiz, r.hit_t), out=cmax)
+        if r.two_operand_minmax:
+            # the same operations without 3-operand min/max (Volta and later have none: nvcc emits
+            # 12 two-operand FMNMX per child for Hopper, 6 per bound), hence bit-identical spans
+            b.imax(b.imax(b.fmin(lox, hix), b.fmin(loy, hiy)), b.imax(b.imin(loz, hiz), r.tmin), out=cmin)
+            b.imin(b.imin(b.fmax(lox, hix), b.fmax(loy, hiy)), b.imin(b.imax(loz, hiz), r.hit_t), out=cmax)
+        else:  # Kepler's vmin/vmax (Aila & Laine's span trick): 4 instructions per bound
+            b.imax3(b.fmin(lox, hix), b.fmin(loy, hiy), b.vminmax(loz, hiz, r.tmin), out=cmin)
+            b.imin3(b.fmax(lox, hix), b.fmax(loy, hiy), b.vmaxmin(loz, hiz, r.hit_t), out=cmax)
         b.fmul(cmax, EXIT_SCALE, out=cmax)  # conservative against rounding (reference.EXIT_SCALE)
 
 
@@ -312,7 +320,10 @@ def _traverse(b: KernelBuilder, r: _Ray, nodes: Reg, tris: Reg, spec: KernelSpec
                 b.break_(guard=b.isetp("lt", active, spec.fetch_threshold))
 
 
-def build_kernel(spec: KernelSpec | str) -> Program:
+def build_kernel(spec: KernelSpec | str, two_operand_minmax: bool = False) -> Program:
+    """The kernel's program. two_operand_minmax: the slab test without 3-operand min/max, as
+    nvcc compiles it for Volta and later (the H100 correlation); the default is the study's
+    Fermi / Kepler form."""
     if isinstance(spec, str):
         if spec not in KERNELS:
             raise ValueError(f"unknown kernel {spec!r}; choose one of {sorted(KERNELS)}")
@@ -322,7 +333,7 @@ def build_kernel(spec: KernelSpec | str) -> Program:
         b.declare_params(*PARAMS)
         nodes, tris = b.param("nodes"), b.param("tris")  # the only ones the loops need in registers
     stack_base = b.local(STACK_WORDS)
-    r = _Ray(b, spec.postpone)
+    r = _Ray(b, spec.postpone, two_operand_minmax=two_operand_minmax)
     if not spec.persistent:
         with b.region("fetch"):
             ray_index = b.global_thread_id()
@@ -400,13 +411,13 @@ def trace(dev, spec: KernelSpec | str, bvh, rays: np.ndarray, scene_addrs=None, 
     return TraceRun(spec.name, out[:, 0].view(np.float32).copy(), out[:, 1].view(np.int32).copy(), stats, grid, block)
 
 
-def instruction_counts(program: Program) -> dict:
+def instruction_counts(program: Program, two_operand_minmax: bool = False) -> dict:
     """Static instruction counts of the inner-node step and the ray-triangle test, for the
     comparison with the published SASS-level counts (about 40-50 and 30-35)."""
     from simt_sim.builder import KernelBuilder as _KB
 
     b = _KB("count")
-    r = _Ray(b, 0)
+    r = _Ray(b, 0, two_operand_minmax=two_operand_minmax)
     start = b.pc
     _inner_step(b, r, b.reg())
     inner = b.pc - start

@@ -1,0 +1,287 @@
+"""Hardware correlation (issue 12): the latency of one global-load request as a function of how
+many distinct 128-B lines (and 32-B sectors) its 32 lanes touch, from L1 and from L2, with one warp
+on the GPU and with 8 / 32 / 64 warps on every SM, measured on a real GPU and simulated on the
+matching preset by the same kernel.
+
+Each lane chases its own pointer, p = table[p], through a table whose entry i holds i + STEP
+(mod its size): every step moves every lane to the same offset of a line STEP_LINES further on, so
+the pattern of a request (k lines, 32 / k consecutive lanes in each) is the same at every step,
+and each load depends on the previous one. After a warm-up pass a barrier starts the block's warps
+together and a second one ends the timed pass: cycles per load = the block's clock64 span /
+iterations (the median over blocks), so a scheduler that favours old warps does not hide the
+contention (requests per SM cycle = warps x iterations / span).
+
+    python experiments/l1_latency_bench.py measure results/h100/l1_latency_measured.json   # GPU only
+    python experiments/l1_latency_bench.py simulate results/h100/l1_latency_measured.json results/h100/l1_latency_simulated.json
+    python experiments/l1_latency_bench.py table results/h100/l1_latency_measured.json results/h100/l1_latency_simulated.json
+
+The GPU step needs CuPy; CI never runs it. tests/test_320_hardware_correlation.py reads the committed
+JSON."""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+
+LINE_BYTES = 128
+TABLE_BYTES = 64 * 1024  # 512 lines: L1-resident on the GPU (256 KB L1 / shared) and in the H100 preset (192 KB)
+STEP_LINES = 5  # odd, so a chain visits all 512 lines
+LINE_STRIDE = 17  # lines between a request's groups: k <= 32 distinct lines, spread over the sets
+WARP_STRIDE = 37  # lines between warps' starting points
+ITERS = 1024  # per pass (a warm-up pass, then the timed one)
+# (load width in bytes, distinct lines per request)
+PATTERNS = [(4, 1), (4, 2), (4, 4), (4, 8), (4, 16), (4, 32), (16, 4), (16, 8), (16, 16), (16, 32)]
+WARPS_PER_SM = [1, 8, 16, 32]  # one block per SM (1: a single warp on the whole GPU)
+PATHS = ["l1", "l2"]  # l2: ld.global.cg on the GPU, loads not cached in L1 in the simulator
+
+CUDA = r"""
+template <int WIDTH, bool CG>
+__device__ __forceinline__ unsigned step(const unsigned* __restrict__ t, unsigned p)
+{
+    if (WIDTH == 4) {
+        unsigned v;
+        if (CG) asm volatile("ld.global.cg.u32 %0, [%1];" : "=r"(v) : "l"(t + p));
+        else asm volatile("ld.global.nc.u32 %0, [%1];" : "=r"(v) : "l"(t + p));
+        return v;
+    } else {
+        unsigned a, b, c, d;  // entry p is 16 B: {next, 0, 0, 0}
+        if (CG) asm volatile("ld.global.cg.v4.u32 {%0,%1,%2,%3}, [%4];" : "=r"(a), "=r"(b), "=r"(c), "=r"(d) : "l"(t + 4 * p));
+        else asm volatile("ld.global.nc.v4.u32 {%0,%1,%2,%3}, [%4];" : "=r"(a), "=r"(b), "=r"(c), "=r"(d) : "l"(t + 4 * p));
+        return a ^ b ^ c ^ d;
+    }
+}
+
+template <int WIDTH, bool CG>
+__device__ void chase(const unsigned* __restrict__ table, const unsigned* __restrict__ start, int iters,
+                      long long* spans, unsigned* smids, unsigned* sink)
+{
+    const int tid = blockIdx.x * blockDim.x + threadIdx.x;
+    unsigned p = start[tid];
+    for (int i = 0; i < iters; i++) p = step<WIDTH, CG>(table, p);  // warm-up pass
+    __syncthreads();  // the block's warps start the timed pass together and are timed to the last one's end
+    long long t0 = clock64();
+    for (int i = 0; i < iters; i++) p = step<WIDTH, CG>(table, p);
+    __syncthreads();
+    long long t1 = clock64();
+    if ((threadIdx.x & 31) == 0) {
+        unsigned smid;
+        asm volatile("mov.u32 %0, %%smid;" : "=r"(smid));
+        spans[tid >> 5] = t1 - t0;
+        smids[tid >> 5] = smid;
+    }
+    if (p == 0xffffffffu) sink[0] = p;
+}
+extern "C" __global__ void chase4_l1(const unsigned* t, const unsigned* s, int n, long long* o, unsigned* m, unsigned* k) { chase<4, false>(t, s, n, o, m, k); }
+extern "C" __global__ void chase4_l2(const unsigned* t, const unsigned* s, int n, long long* o, unsigned* m, unsigned* k) { chase<4, true>(t, s, n, o, m, k); }
+extern "C" __global__ void chase16_l1(const unsigned* t, const unsigned* s, int n, long long* o, unsigned* m, unsigned* k) { chase<16, false>(t, s, n, o, m, k); }
+extern "C" __global__ void chase16_l2(const unsigned* t, const unsigned* s, int n, long long* o, unsigned* m, unsigned* k) { chase<16, true>(t, s, n, o, m, k); }
+"""
+
+
+def key(width: int, lines: int, warps: int, path: str) -> str:
+    return f"w{width}_k{lines}_W{warps}_{path}"
+
+
+def sectors_per_request(width: int, lines: int) -> int:
+    lanes_per_line = 32 // lines
+    return lines * -(-(lanes_per_line * width) // 32)
+
+
+def table_words(width: int) -> np.ndarray:
+    """Entry i holds i + STEP (mod entries); a 16-B entry is {next, 0, 0, 0}."""
+    n = TABLE_BYTES // width
+    step = STEP_LINES * (LINE_BYTES // width)
+    nxt = ((np.arange(n) + step) % n).astype(np.uint32)
+    if width == 4:
+        return nxt
+    t = np.zeros((n, 4), np.uint32)
+    t[:, 0] = nxt
+    return t.ravel()
+
+
+def start_entries(width: int, lines: int, n_warps: int) -> np.ndarray:
+    """Lane l of warp w starts at entry (line(w, l / (32/k)) * entries per line + l mod (32/k))."""
+    per_line = LINE_BYTES // width
+    lanes_per_line = 32 // lines
+    if lanes_per_line > per_line:
+        raise ValueError(f"{lines} lines of {width}-B loads: more lanes per line than a line holds")
+    n_lines = TABLE_BYTES // LINE_BYTES
+    lane = np.arange(32)
+    w = np.arange(n_warps)[:, None]
+    line = (w * WARP_STRIDE + (lane // lanes_per_line)[None, :] * LINE_STRIDE) % n_lines
+    return (line * per_line + (lane % lanes_per_line)[None, :]).astype(np.uint32).ravel()
+
+
+def launch_shape(warps_per_sm: int, n_sm: int) -> tuple[int, int]:
+    """(blocks, threads per block): one block of `warps_per_sm` warps per SM (one block in all for 1)."""
+    if warps_per_sm == 1:
+        return 1, 32
+    return n_sm, 32 * warps_per_sm
+
+
+# ---------------------------------------------------------------------------------------- GPU side
+def measure(out_path: str) -> None:
+    import cupy as cp
+
+    dev = cp.cuda.Device()
+    props = cp.cuda.runtime.getDeviceProperties(dev.id)
+    n_sm = props["multiProcessorCount"]
+    mod = cp.RawModule(code=CUDA, options=("-std=c++17",), name_expressions=None)
+    res = {"device": props["name"].decode(), "n_sm": n_sm, "clock_khz": props["clockRate"], "iters": ITERS,
+           "table_bytes": TABLE_BYTES, "results": {}}
+    sink = cp.zeros(1, cp.uint32)
+    for width, lines in PATTERNS:
+        table = cp.asarray(table_words(width))
+        for warps in WARPS_PER_SM:
+            blocks, threads = launch_shape(warps, n_sm)
+            n_w = blocks * threads // 32
+            start = cp.asarray(start_entries(width, lines, n_w))
+            spans = cp.zeros(n_w, cp.int64)
+            smids = cp.zeros(n_w, cp.uint32)
+            for path in PATHS:
+                fn = mod.get_function(f"chase{width}_{path}")
+                samples = []
+                for _ in range(3):
+                    fn((blocks,), (threads,), (table, start, np.int32(ITERS), spans, smids, sink))
+                    dev.synchronize()
+                    samples.append(spans.get() / ITERS)
+                cyc = np.concatenate(samples)
+                per_sm = np.bincount(smids.get(), minlength=n_sm)
+                res["results"][key(width, lines, warps, path)] = {
+                    "width": width, "lines": lines, "warps_per_sm": warps, "path": path,
+                    "sectors": sectors_per_request(width, lines),
+                    "cycles_per_load_median": float(np.median(cyc)), "cycles_per_load_max": float(cyc.max()),
+                    "cycles_per_load_min": float(cyc.min()),
+                    "warps_on_sm_max": int(per_sm.max()), "warps_on_sm_min": int(per_sm[per_sm > 0].min()),
+                }
+                r = res["results"][key(width, lines, warps, path)]
+                print(f"{key(width, lines, warps, path):22s} {r['cycles_per_load_median']:8.1f} cycles/load "
+                      f"(sm warps {r['warps_on_sm_min']}-{r['warps_on_sm_max']})", flush=True)
+    Path(out_path).parent.mkdir(parents=True, exist_ok=True)
+    tmp = out_path + ".tmp"
+    Path(tmp).write_text(json.dumps(res, indent=1))
+    os.replace(tmp, out_path)
+
+
+# ---------------------------------------------------------------------------------- simulator side
+def chase_program(width: int, path: str, iters: int = ITERS):
+    """The CUDA kernel in the simulator's ISA: the same per-lane chain and clock reads."""
+    from simt_sim.builder import KernelBuilder
+
+    b = KernelBuilder(f"chase{width}_{path}")
+    table, start, spans = b.param("table"), b.param("start"), b.param("spans")
+    space = "ro" if path == "l1" else "global"  # global loads are not cached in L1 for the l2 path (config)
+    gt = b.global_thread_id()
+    p = b.ld("global", b.imad(gt, 4, start))
+    t0 = None
+    for phase in range(2):
+        if phase == 1:
+            b.barrier()
+            t0 = b.s2r("clock")
+        i = b.mov(0)
+        with b.while_(lambda: b.isetp("lt", i, iters)):
+            with b.scope():
+                addr = b.imad(p, width, table)
+                if width == 4:
+                    b.ld(space, addr, out=p)
+                else:
+                    v = b.ld(space, addr, width=4)
+                    b.xor(b.xor(v[0], v[1]), b.xor(v[2], v[3]), out=p)
+            b.iadd(i, 1, out=i)
+    b.barrier()
+    t1 = b.s2r("clock")
+    lane = b.s2r("laneid")
+    with b.if_(b.isetp("eq", lane, 0)):
+        b.st("global", b.imad(b.shr(gt, 5), 4, spans), b.isub(t1, t0))
+    return b.build()
+
+
+def sim_config(preset_name: str, path: str):
+    """One SM of the preset with its share (1 / n_sm) of L2 and DRAM bandwidth, as in the
+    full-occupancy comparison (every SM of the GPU runs the same load at once)."""
+    from simt_sim.config import preset
+
+    cfg = preset(preset_name)
+    f = 1.0 / cfg.n_sm
+    cfg = cfg.with_(n_sm=1, l2_bank_bytes_per_cycle=cfg.l2_bank_bytes_per_cycle * f,
+                    dram_bytes_per_cycle=cfg.dram_bytes_per_cycle * f)
+    if path == "l2":
+        cfg = cfg.with_(l1_caches_global=False)
+    return cfg
+
+
+def simulate_one(preset_name: str, width: int, lines: int, warps: int, path: str, iters: int = ITERS) -> float:
+    """Median cycles per dependent load over the warps of one simulated SM."""
+    from simt_sim.device import Device
+
+    dev = Device(sim_config(preset_name, path))
+    threads, blocks = 32 * warps, 1
+    t = dev.upload(table_words(width))
+    s = dev.upload(start_entries(width, lines, warps))
+    spans = dev.malloc(4 * warps)
+    dev.launch(chase_program(width, path, iters), blocks, threads, {"table": t, "start": s, "spans": spans})
+    return float(np.median(dev.download(spans, warps).astype(np.int64))) / iters
+
+
+def simulate(measured_path: str, out_path: str, preset_name: str | None = None) -> None:
+    measured = json.loads(Path(measured_path).read_text())
+    if preset_name is None:
+        preset_name = "H200" if "H200" in measured["device"] else "H100"
+    out = {"preset": preset_name, "iters": measured["iters"], "results": {}}
+    for k, m in measured["results"].items():
+        c = simulate_one(preset_name, m["width"], m["lines"], m["warps_per_sm"], m["path"], measured["iters"])
+        out["results"][k] = {"cycles_per_load_median": c}
+        print(f"{k:22s} sim {c:8.1f}  gpu {m['cycles_per_load_median']:8.1f}", flush=True)
+    tmp = out_path + ".tmp"
+    Path(tmp).write_text(json.dumps(out, indent=1))
+    os.replace(tmp, out_path)
+
+
+def table(measured_path: str, simulated_path: str) -> str:
+    m = json.loads(Path(measured_path).read_text())
+    s = json.loads(Path(simulated_path).read_text())
+    rows = ["| path | load | lines | sectors | " + " | ".join(f"{w} warp{'s' if w > 1 else ''}/SM GPU | sim"
+                                                          for w in WARPS_PER_SM) + " |",
+            "|---|---:|---:|---:|" + "---:|---:|" * len(WARPS_PER_SM)]
+    for path in PATHS:
+        for width, lines in PATTERNS:
+            cells = []
+            for w in WARPS_PER_SM:
+                k = key(width, lines, w, path)
+                g, v = m["results"].get(k), s["results"].get(k)
+                cells.append(f"{g['cycles_per_load_median']:.1f}" if g else "-")
+                cells.append(f"{v['cycles_per_load_median']:.1f}" if v else "-")
+            rows.append(f"| {path.upper()} | {width} B | {lines} | {sectors_per_request(width, lines)} | "
+                        + " | ".join(cells) + " |")
+    return "\n".join(rows)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    p = sub.add_parser("measure")
+    p.add_argument("out")
+    p = sub.add_parser("simulate")
+    p.add_argument("measured")
+    p.add_argument("out")
+    p.add_argument("--preset")
+    p = sub.add_parser("table")
+    p.add_argument("measured")
+    p.add_argument("simulated")
+    a = ap.parse_args(argv)
+    if a.cmd == "measure":
+        measure(a.out)
+    elif a.cmd == "simulate":
+        simulate(a.measured, a.out, a.preset)
+    else:
+        print(table(a.measured, a.simulated))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    sys.exit(main())

@@ -75,6 +75,22 @@ __device__ void chase(const unsigned* __restrict__ table, const unsigned* __rest
     }
     if (p == 0xffffffffu) sink[0] = p;
 }
+// L2 retention across launches: read a buffer with a grid-stride loop of 16-B loads (as the kernels
+// read their rays); timed after an identical launch (warm) and after overwriting 256 MB (cold)
+extern "C" __global__ void stream_read16(const uint4* __restrict__ a, size_t n, unsigned* sink)
+{
+    unsigned acc = 0;
+    for (size_t i = blockIdx.x * (size_t)blockDim.x + threadIdx.x; i < n; i += (size_t)gridDim.x * blockDim.x) {
+        const uint4 v = a[i];
+        acc ^= v.x ^ v.y ^ v.z ^ v.w;
+    }
+    if (acc == 0x12345678u) sink[0] = acc;
+}
+extern "C" __global__ void fill(uint4* a, size_t n)
+{
+    for (size_t i = blockIdx.x * (size_t)blockDim.x + threadIdx.x; i < n; i += (size_t)gridDim.x * blockDim.x)
+        a[i] = make_uint4(i, 1, 2, 3);
+}
 extern "C" __global__ void chase4_l1(const unsigned* t, const unsigned* s, int n, long long* o, unsigned* m, unsigned* k) { chase<4, false>(t, s, n, o, m, k); }
 extern "C" __global__ void chase4_l2(const unsigned* t, const unsigned* s, int n, long long* o, unsigned* m, unsigned* k) { chase<4, true>(t, s, n, o, m, k); }
 extern "C" __global__ void chase16_l1(const unsigned* t, const unsigned* s, int n, long long* o, unsigned* m, unsigned* k) { chase<16, false>(t, s, n, o, m, k); }
@@ -161,10 +177,45 @@ def measure(out_path: str) -> None:
                 r = res["results"][key(width, lines, warps, path)]
                 print(f"{key(width, lines, warps, path):22s} {r['cycles_per_load_median']:8.1f} cycles/load "
                       f"(sm warps {r['warps_on_sm_min']}-{r['warps_on_sm_max']})", flush=True)
+    res["l2_retention"] = l2_retention(cp, mod, n_sm, sink)
     Path(out_path).parent.mkdir(parents=True, exist_ok=True)
     tmp = out_path + ".tmp"
     Path(tmp).write_text(json.dumps(res, indent=1))
     os.replace(tmp, out_path)
+
+
+RETENTION_MB = (8, 16, 24, 32, 40, 48)
+
+
+def l2_retention(cp, mod, n_sm: int, sink) -> dict:
+    """GB/s of reading an S-MB buffer right after an identical read (warm) and after writing 256 MB
+    elsewhere (cold): where warm equals cold, the buffer did not stay in L2 between launches."""
+    rd, fill = mod.get_function("stream_read16"), mod.get_function("fill")
+    scratch = cp.empty(256 << 20, cp.uint8)
+    grid, block = n_sm * 8, 256
+    out = {}
+
+    def timed(buf):
+        a, b = cp.cuda.Event(), cp.cuda.Event()
+        a.record()
+        rd((grid,), (block,), (buf, np.uint64(buf.nbytes // 16), sink))
+        b.record()
+        b.synchronize()
+        return buf.nbytes / (cp.cuda.get_elapsed_time(a, b) / 1e3) / 1e9
+
+    for mb in RETENTION_MB:
+        buf = cp.full(mb << 18, 7, cp.uint32)
+        warm, cold = [], []
+        for _ in range(5):
+            rd((grid,), (block,), (buf, np.uint64(buf.nbytes // 16), sink))
+            warm.append(timed(buf))
+            fill((grid,), (block,), (scratch, np.uint64(scratch.nbytes // 16)))
+            cold.append(timed(buf))
+        out[f"{mb}mb"] = {"warm_gbps": float(np.median(warm)), "cold_gbps": float(np.median(cold))}
+        print(f"L2 retention {mb:3d} MB: warm {out[f'{mb}mb']['warm_gbps']:7.0f} GB/s, "
+              f"cold {out[f'{mb}mb']['cold_gbps']:7.0f} GB/s", flush=True)
+        del buf
+    return out
 
 
 # ---------------------------------------------------------------------------------- simulator side

@@ -251,12 +251,12 @@ def chase_program(width: int, path: str, iters: int = ITERS):
     return b.build()
 
 
-def sim_config(preset_name: str, path: str):
+def sim_config(preset_name: str, path: str, **overrides):
     """One SM of the preset with its share (1 / n_sm) of L2 and DRAM bandwidth, as in the
     full-occupancy comparison (every SM of the GPU runs the same load at once)."""
     from simt_sim.config import preset
 
-    cfg = preset(preset_name)
+    cfg = preset(preset_name).with_(**overrides)
     f = 1.0 / cfg.n_sm
     cfg = cfg.with_(n_sm=1, l2_bank_bytes_per_cycle=cfg.l2_bank_bytes_per_cycle * f,
                     dram_bytes_per_cycle=cfg.dram_bytes_per_cycle * f)
@@ -265,11 +265,13 @@ def sim_config(preset_name: str, path: str):
     return cfg
 
 
-def simulate_one(preset_name: str, width: int, lines: int, warps: int, path: str, iters: int = ITERS) -> float:
-    """Median cycles per dependent load over the warps of one simulated SM."""
+def simulate_one(preset_name: str, width: int, lines: int, warps: int, path: str, iters: int = ITERS,
+                 **overrides) -> float:
+    """Median cycles per dependent load over the warps of one simulated SM (overrides: preset
+    fields, e.g. policy="lrr")."""
     from simt_sim.device import Device
 
-    dev = Device(sim_config(preset_name, path))
+    dev = Device(sim_config(preset_name, path, **overrides))
     threads, blocks = 32 * warps, 1
     t = dev.upload(table_words(width))
     s = dev.upload(start_entries(width, lines, warps))

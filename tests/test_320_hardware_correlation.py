@@ -115,3 +115,26 @@ def test_324_simt_efficiency_matches_the_h100():
         assert (int(w[pc_step]), int(w[pc_test])) == (m["steps"], m["tests"])
         assert t[pc_step] / (32 * w[pc_step]) == pytest.approx(m["step_efficiency"], abs=1e-9)
         assert t[pc_test] / (32 * w[pc_test]) == pytest.approx(m["test_efficiency"], abs=1e-9)
+
+
+def test_326_divergent_load_latency_in_the_h100_model():
+    """The simulator side of experiments/l1_latency_bench.py (the GPU side is not measured yet):
+    each lane chases its own pointer through an L1-resident table, a request touching k lines of
+    32 / k consecutive lanes (4-B loads), 520 timed dependent loads per warp."""
+    import sys
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
+    import l1_latency_bench as LB
+
+    def cycles(lines, warps, **cfg):
+        return LB.simulate_one("H100", 4, lines, warps, "l1", iters=520, **cfg)
+
+    # one warp: 33-cycle L1 hit + one cycle per further 32-B sector (the scheduler's LSU takes one
+    # per cycle) + the address imad (4): 1 line = 4 sectors -> 40, 8 lines -> 44, 32 lines -> 68
+    assert [cycles(k, 1) for k in (1, 8, 32)] == [40.0, 44.0, 68.0]
+    # 32 warps of 32-sector requests: 8 per scheduler x 32 LSU cycles = 256 cycles per round
+    assert 256 <= cycles(32, 32) <= 264
+    # 32 warps of 1-line requests under round robin: issue-bound, 8 warps x 6 instructions per
+    # iteration (isetp, bra, imad, ld, iadd, bra) = 48 cycles per round; GTO (the preset's policy)
+    # lets the oldest warps run ahead and all reach their loads together, so it hides less latency
+    lrr, gto = cycles(1, 32, policy="lrr"), cycles(1, 32, policy="gto")
+    assert 48 <= lrr < 49 and gto > 1.5 * lrr

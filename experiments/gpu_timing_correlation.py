@@ -19,7 +19,7 @@ tests/test_330_timing_correlation.py).
 
 (`measure`, `ncu-pass`, `ncu-metrics`, `ncu-regex` and `ncu-parse` are the device-side steps that
 run.sh calls.) Committed results: results/h100/timing_measured.json, timing_ncu.json (+ the raw
-ncu CSVs under results/h100/ncu/), timing_simulated.json, timing_convergence.json.
+ncu CSVs under results/h100/ncu/), timing_simulated.json.
 """
 from __future__ import annotations
 
@@ -54,7 +54,10 @@ BATCH = {"batch": "batch_collect", "batch_warp": "batch_collect_fetch0", "batch_
 BATCH_BUFFER_PER_RAY, BATCH_FIRST_LIMIT = 8, 2  # as traversal_programs.batch.trace_batch
 SENTINEL = 0x76543210
 STACK_WORDS = 64
-SIMULATED_SMS = 8  # the simulator runs this many SMs' share of the rays (docs/hardware_correlation.md)
+SIMULATED_SMS = 8  # `simulate` runs this many SMs' share of the rays by default (docs/hardware_correlation.md)
+# the comparison takes each configuration's simulation on the whole card (all 132 SMs, every ray) where
+# there is one, else the 8-SM share
+COMPARED_SMS = (132, SIMULATED_SMS)
 # the simulated programs' slab test in two-operand min/max, as nvcc compiles the CUDA ports for sm_90
 # (12 FMNMX per child box; the study's Kepler form has 3-operand vmin/vmax: 8), so that the two sides
 # execute the same arithmetic instruction for instruction (depth_first.build_kernel)
@@ -899,18 +902,21 @@ def pearson(x, y) -> float:
     return float(np.corrcoef(x, y)[0, 1])
 
 
-def compare(measured: dict, ncu: dict, simulated: dict, n_sm: int) -> dict:
+def compare(measured: dict, ncu: dict, simulated: dict, n_sm=COMPARED_SMS) -> dict:
     """Rows of (configuration, measured, simulated) with errors, Pearson r and per-generation
-    rankings."""
+    rankings. n_sm: the simulated SM count to compare, or several in order of preference (each
+    configuration takes the first one simulated)."""
+    prefs = (n_sm,) if isinstance(n_sm, int) else tuple(n_sm)
     rows = []
     for s, g, k in configs():
         kk = key(s, g, k)
-        m, sim = measured["configs"].get(kk), simulated.get(f"{kk}@{n_sm}")
+        m = measured["configs"].get(kk)
+        sim = next((simulated[f"{kk}@{n}"] for n in prefs if f"{kk}@{n}" in simulated), None)
         if m is None or sim is None:
             continue
         n = ncu_derived(ncu[kk]) if kk in ncu else {}
         sim_dram_gbps = sim["dram_bytes"] * (sim.get("full_sms", 132) / sim["n_sm"]) / sim["time_s"] / 1e9
-        rows.append({"config": kk, "scene": s, "generation": g, "kernel": k,
+        rows.append({"config": kk, "scene": s, "generation": g, "kernel": k, "sim_n_sm": sim["n_sm"],
                      "measured": {"mrays_per_s": m["mrays_per_s"], "step_efficiency": m["count_run"]["step_efficiency"],
                                   "test_efficiency": m["count_run"]["test_efficiency"],
                                   "validated": m["validated"] and m["count_run"]["validated"], **n},
@@ -981,8 +987,8 @@ def spearman(x, y) -> float:
 def table(cmp: dict) -> str:
     """Markdown: one row per configuration."""
     lines = ["| scene | gen | kernel | Mrays/s GPU | sim | error | K GPU | sim | issue util GPU | sim | L1 hit GPU | sim "
-             "| L2 hit GPU | sim | gld sect/req GPU | sim | DRAM GB/s GPU | sim |",
-             "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+             "| L2 hit GPU | sim | gld sect/req GPU | sim | DRAM GB/s GPU | sim | simulated SMs |",
+             "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
 
     def f(v, fmt):
         return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else format(v, fmt)
@@ -996,24 +1002,34 @@ def table(cmp: dict) -> str:
                      f"{f(m.get('l2_hit_rate'), '.2f')} | {f(s['l2_hit_rate'], '.2f')} | "
                      f"{f(m.get('global_load_sectors_per_request'), '.2f')} | "
                      f"{f(s['global_load_sectors_per_request'], '.2f')} | "
-                     f"{f(m.get('dram_gbps'), '.0f')} | {f(s['dram_gbps'], '.0f')} |")
+                     f"{f(m.get('dram_gbps'), '.0f')} | {f(s['dram_gbps'], '.0f')} | {r['sim_n_sm']} |")
     return "\n".join(lines)
 
 
 DOC_BEGIN, DOC_END = "<!-- timing-correlation:begin -->", "<!-- timing-correlation:end -->"
 
 
-def report_markdown(measured: dict, ncu: dict, simulated: dict, convergence: dict | None = None,
-                    n_sm: int = SIMULATED_SMS) -> str:
+def report_markdown(measured: dict, ncu: dict, simulated: dict, n_sm=COMPARED_SMS) -> str:
     """The generated block of docs/hardware_correlation.md: targets, rankings, the side-by-side
-    table and the convergence check, all from the committed JSON."""
+    table and the whole card against 8 SMs, all from the committed JSON."""
     cmp = compare(measured, ncu, simulated, n_sm)
     s = cmp["summary"]
     rows = [r for r in cmp["rows"] if "speed_error_per_instruction" in r]
     ratio = float(np.median([r["measured"]["warp_insts"] / r["simulated"]["warp_insts"] for r in rows]))
     per_inst = float(np.median([r["speed_error_per_instruction"] for r in rows]))
-    out = [f"Simulated on {n_sm} of the {measured['sm_count']} SMs (their share of the rays and of L2 and "
-           f"DRAM bandwidth), {s['configs']} configurations, measured on the {measured['device']}.", "",
+    full = measured["sm_count"]
+    by_sms = {}
+    for r in cmp["rows"]:
+        by_sms.setdefault(r["sim_n_sm"], set()).add(r["kernel"])
+    parts = []
+    for n, kernels in sorted(by_sms.items(), reverse=True):
+        what = "the whole card, every ray" if n == full else \
+            f"{n} of the {full} SMs, their share of the rays and of L2 and DRAM bandwidth"
+        fam = "depth-first kernels" if not kernels & set(BATCH) else \
+            ("batch tracing" if kernels <= set(BATCH) else "kernels")
+        parts.append(f"{fam} on {n} SMs ({what})")
+    out = [f"Simulated: {'; '.join(parts)}. {s['configs']} configurations, measured on the "
+           f"{measured['device']}.", "",
            "| target (issue 12) | result |", "|---|---|",
            f"| Mrays/s within 15% of measured | {s['within_15pct']} of {s['configs']} (median error "
            f"{s['median_abs_speed_error']:+.0%}; Pearson r {s['pearson_mrays']:.3f} across configurations) |",
@@ -1042,16 +1058,16 @@ def report_markdown(measured: dict, ncu: dict, simulated: dict, convergence: dic
         out.append(f"| {r['config']} | {top} | " + " | ".join(f"{mg.get(g, 0):.2f} / {sg.get(g, 0):.2f}" for g in
                                                              ("memory", "scoreboard", "unit_busy", "not_selected",
                                                               "selected")) + " |")
-    if convergence:
-        out += ["", f"Convergence: the same configurations on {n_sm} and on twice as many SMs (2x the rays).", "",
+    pairs = [(b, simulated[f"{b}@{SIMULATED_SMS}"], simulated[f"{b}@{full}"]) for b in
+             (key(*c) for c in configs()) if f"{b}@{SIMULATED_SMS}" in simulated and f"{b}@{full}" in simulated]
+    if pairs:
+        gain = [v["mrays_per_s"] / a["mrays_per_s"] - 1 for _, a, v in pairs]
+        out += ["", f"The whole card against {SIMULATED_SMS} SMs with their share of the rays and bandwidth (the same "
+                f"programs): Mrays/s {min(gain):+.1%} to {max(gain):+.1%} (median {float(np.median(gain)):+.1%}).", "",
                 "| configuration | Mrays/s | K | L1 hit | L2 hit | gld sectors/req | active share |",
                 "|---|---:|---:|---:|---:|---:|---:|"]
-        for key2, v in sorted(convergence.items()):
-            base = key2.split("@")[0]
-            a = simulated.get(f"{base}@{n_sm}")
-            if a is None:
-                continue
-            out.append(f"| {base} ({n_sm} / {v['n_sm']} SMs) | {a['mrays_per_s']:.0f} / {v['mrays_per_s']:.0f} "
+        for base, a, v in pairs:
+            out.append(f"| {base} ({SIMULATED_SMS} / {v['n_sm']} SMs) | {a['mrays_per_s']:.0f} / {v['mrays_per_s']:.0f} "
                        f"({v['mrays_per_s'] / a['mrays_per_s'] - 1:+.1%}) | {a['warp_execution_efficiency']:.3f} / "
                        f"{v['warp_execution_efficiency']:.3f} | {a['l1_hit_rate']:.3f} / {v['l1_hit_rate']:.3f} | "
                        f"{a['l2_hit_rate']:.3f} / {v['l2_hit_rate']:.3f} | {a['global_load_sectors_per_request']:.2f} / "
@@ -1095,7 +1111,7 @@ def main(argv=None) -> int:
     p.add_argument("measured")
     p.add_argument("ncu")
     p.add_argument("simulated")
-    p.add_argument("--sms", type=int, default=SIMULATED_SMS)
+    p.add_argument("--sms", type=int, nargs="+", default=list(COMPARED_SMS))
     sub.add_parser("docs")
     a = ap.parse_args(argv)
     if a.cmd == "pack":
@@ -1120,9 +1136,7 @@ def main(argv=None) -> int:
     else:  # docs: rewrite the generated block of docs/hardware_correlation.md
         res = ROOT / "results" / "h100"
         load = (lambda n: json.loads((res / n).read_text()))
-        conv = load("timing_convergence.json") if (res / "timing_convergence.json").exists() else None
-        block = report_markdown(load("timing_measured.json"), load("timing_ncu.json"), load("timing_simulated.json"),
-                                conv)
+        block = report_markdown(load("timing_measured.json"), load("timing_ncu.json"), load("timing_simulated.json"))
         doc = ROOT / "docs" / "hardware_correlation.md"
         text = doc.read_text()
         i, j = text.index(DOC_BEGIN) + len(DOC_BEGIN), text.index(DOC_END)

@@ -1,9 +1,10 @@
 """Timing fidelity at full occupancy (issue 12): the measurements of experiments/gpu_timing_correlation.py
 on the device machine's H100 (results/h100/timing_measured.json: CUDA events and active-lane
 counters; timing_ncu.json: Nsight Compute counters) against the H100 preset's simulation of the same
-kernels, BVHs and rays (timing_simulated.json, 8 of 132 SMs with their share of L2 and DRAM
-bandwidth). The table of docs/hardware_correlation.md is recomputed here from the committed JSON;
-the preset bandwidth checks run the simulator."""
+kernels, BVHs and rays (timing_simulated.json: the depth-first kernels on the whole card, all 132
+SMs and every ray, and on 8 SMs with their share of the rays and of L2 and DRAM bandwidth; batch
+tracing on 8 SMs). The table of docs/hardware_correlation.md is recomputed here from the committed
+JSON; the preset bandwidth checks run the simulator."""
 import json
 import re
 import sys
@@ -19,10 +20,13 @@ import gpu_timing_correlation as G  # noqa: E402
 import preset_bandwidth as PB  # noqa: E402
 
 
-# the committed comparison (docs/hardware_correlation.md): no configuration within 15% (the simulator
-# is too fast in all 84), the fastest kernel agrees on Sibenik's primary rays and Conference's third
-# generation, 40 / 50 / 39 of 66 within the K, sectors-per-request and limiter targets
-EXPECTED = {"within_15pct": 0, "same_fastest": 2, "wee_spr_limiter": (40, 50, 39), "pearson": 0.9598}
+# the committed comparison (docs/hardware_correlation.md; depth-first kernels on the whole card, batch
+# tracing on 8 SMs): no configuration within 15% (the simulator is too fast in all 84), the fastest
+# kernel agrees on both scenes' primary rays and Conference's third generation, 41 / 50 / 39 of 66
+# within the K, sectors-per-request and limiter targets, 36 of 66 within 15% at the GPU's
+# instruction count
+EXPECTED = {"within_15pct": 0, "same_fastest": 3, "wee_spr_limiter": (41, 50, 39), "pearson": 0.9367,
+            "per_instruction_within_15pct": 36}
 
 
 def _load(name):
@@ -32,7 +36,7 @@ def _load(name):
 @pytest.fixture(scope="module")
 def cmp():
     return G.compare(_load("timing_measured.json"), _load("timing_ncu.json"), _load("timing_simulated.json"),
-                     G.SIMULATED_SMS)
+                     G.COMPARED_SMS)
 
 
 def test_331_every_measured_configuration_is_validated():
@@ -75,6 +79,14 @@ def test_333_step_and_test_efficiency_agree(cmp):
     assert max(diff(r) for r in cmp["rows"]) < 0.04
     ordered_by_atomics = {"batch", "batch_warp", "batch_25", "batch_50", "dynamic_fetch_25", "dynamic_fetch_50"}
     assert max(diff(r) for r in cmp["rows"] if r["kernel"] not in ordered_by_atomics) < 0.02
+    # on the whole card (every ray) a kernel whose warps hold fixed groups of rays (persistent warps
+    # take 32 consecutive rays at a time) gives the GPU's step and test efficiency to the last digit;
+    # dynamic fetch refills single lanes in the order the GPU's atomics happen to give
+    whole = [r for r in cmp["rows"] if r["sim_n_sm"] == 132]
+    assert len(whole) == 60
+    assert max(diff(r) for r in whole if r["kernel"] not in ("dynamic_fetch_25", "dynamic_fetch_50",
+                                                               "dynamic_fetch_75")) == 0.0
+    assert max(diff(r) for r in whole) < 0.008
 
 
 def test_334_table_and_summary_recomputed(cmp):
@@ -90,6 +102,7 @@ def test_334_table_and_summary_recomputed(cmp):
     assert sum(v["same_fastest"] for v in s["ranking"].values()) == EXPECTED["same_fastest"]
     assert (s["wee_within_3pts"], s["spr_within_15pct"], s["limiter_agree"]) == EXPECTED["wee_spr_limiter"]
     assert s["pearson_mrays"] == pytest.approx(EXPECTED["pearson"], abs=5e-4)
+    assert s["within_15pct_per_instruction"] == EXPECTED["per_instruction_within_15pct"]
     assert all(r["speed_error"] > 0 for r in cmp["rows"])
 
 
@@ -98,10 +111,35 @@ def test_336_docs_block_is_up_to_date():
     (`python experiments/gpu_timing_correlation.py docs` rewrites it)."""
     text = (ROOT / "docs" / "hardware_correlation.md").read_text()
     i, j = text.index(G.DOC_BEGIN) + len(G.DOC_BEGIN), text.index(G.DOC_END)
-    conv = _load("timing_convergence.json")
     expected = G.report_markdown(_load("timing_measured.json"), _load("timing_ncu.json"),
-                                 _load("timing_simulated.json"), conv)
+                                 _load("timing_simulated.json"))
     assert text[i:j].strip() == expected.strip()
+
+
+def test_337_what_each_simulated_record_ran():
+    """Depth-first: the whole card (132 SMs, every ray of the measured launch) and the 8-SM share,
+    both with the slab test in two-operand min/max as nvcc compiles it for sm_90. Batch tracing:
+    8 SMs and the leaf collection the CUDA port has (the while-while loop from before the
+    simulator's leaf-collection fix, 3-operand min/max), so that each row compares one program."""
+    m = _load("timing_measured.json")
+    sim = _load("timing_simulated.json")
+    for s_, g, k in G.configs():
+        base = G.key(s_, g, k)
+        if k in G.BATCH:
+            r = sim[f"{base}@8"]
+            assert f"{base}@132" not in sim and r["two_operand_minmax"] is False, base
+            assert r["leaf_collection"].startswith("while-while"), base
+            continue
+        whole, share = sim[f"{base}@132"], sim[f"{base}@8"]
+        assert whole["rays"] == m["configs"][base]["rays"] == m["scenes"][s_][f"rays{g}"], base
+        # 8 SMs: the rays of the 64-ray blocks b with b mod 132 < 8
+        assert share["rays"] == len(G.ray_subset(whole["rays"], 8, 132)), base
+        assert whole["two_operand_minmax"] and share["two_operand_minmax"] and whole["validated"], base
+        # the same programs on the whole card: a longer tail, so never faster where each ray sits in a
+        # fixed block (measured: 2.2% slower or more); persistent kernels take rays from a global counter
+        # in a different order across 132 SMs than across 8 (measured -25% to +3.3%)
+        gain = whole["mrays_per_s"] / share["mrays_per_s"] - 1
+        assert gain <= (0.05 if k in G.PERSISTENT else 0.0), base
 
 
 def test_335_every_preset_streams_and_caches_at_published_or_measured_rates():

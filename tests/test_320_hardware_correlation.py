@@ -138,3 +138,37 @@ def test_326_divergent_load_latency_in_the_h100_model():
     # lets the oldest warps run ahead and all reach their loads together, so it hides less latency
     lrr, gto = cycles(1, 32, policy="lrr"), cycles(1, 32, policy="gto")
     assert 48 <= lrr < 49 and gto > 1.5 * lrr
+
+
+def test_327_divergent_loads_measured_on_the_gpu():
+    """experiments/l1_latency_bench.py on the device machine (results/h100/l1_latency_measured.json,
+    an H200: the H100's GH100 SM and L1) against the H200 preset (l1_latency_simulated.json)."""
+    import sys
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
+    import l1_latency_bench as LB
+
+    m = json.loads((RESULTS / "l1_latency_measured.json").read_text())
+    s = json.loads((RESULTS / "l1_latency_simulated.json").read_text())
+    assert m["device"] == "NVIDIA H200" and s["preset"] == "H200" and len(m["results"]) == len(s["results"]) == 80
+
+    def gpu(width, lines, warps, path="l1"):
+        return m["results"][LB.key(width, lines, warps, path)]["cycles_per_load_median"]
+
+    def sim(width, lines, warps, path="l1"):
+        return s["results"][LB.key(width, lines, warps, path)]["cycles_per_load_median"]
+
+    # every SM got the block of 32 warps it was meant to
+    assert all(r["warps_on_sm_min"] == r["warps_on_sm_max"] == r["warps_per_sm"] for r in m["results"].values())
+    # the GPU's L1 serves one distinct 128-B line per SM cycle under load, whatever the sectors:
+    # 32 warps x k lines per round (4-B loads: k sectors for k >= 4; 16-B loads: 4-32 sectors)
+    for width, lines in ((4, 4), (4, 8), (4, 16), (4, 32), (16, 4), (16, 8), (16, 16), (16, 32)):
+        assert gpu(width, lines, 32) == pytest.approx(32 * lines, rel=0.02)
+    # ... and one warp's request takes about 2.3 cycles more per further line (39.8 -> 110.5 cycles)
+    assert (gpu(4, 32, 1) - gpu(4, 1, 1)) / 31 == pytest.approx(2.3, abs=0.1)
+    assert gpu(4, 1, 1) == pytest.approx(sim(4, 1, 1), abs=0.5)  # a 1-line hit: 39.8 against 40
+    # the simulator's L1 takes a sector per cycle per scheduler (4 per SM cycle): up to 3.9x the
+    # GPU's rate for divergent requests (262 against 1024 cycles), the defect docs/hardware_correlation.md
+    # names as the leading cause of the speed error (not fixed yet)
+    assert gpu(4, 32, 32) / sim(4, 32, 32) == pytest.approx(3.91, abs=0.05)
+    # the committed simulation is what the simulator gives now (one warp, exact)
+    assert LB.simulate_one("H200", 4, 8, 1, "l1") == sim(4, 8, 1) == 44.0

@@ -62,6 +62,9 @@ COMPARED_SMS = (132, SIMULATED_SMS)
 # (12 FMNMX per child box; the study's Kepler form has 3-operand vmin/vmax: 8), so that the two sides
 # execute the same arithmetic instruction for instruction (depth_first.build_kernel)
 TWO_OPERAND_MINMAX = True
+# gpu_kernels.cu's leaf collection is the while-while loop batch.py had before its fix (append in the
+# step that reaches a leaf); until it is ported and measured again, batch tracing is not re-simulated
+BATCH_PORT_CURRENT = False
 TIMED_LAUNCHES = 9
 BATCH_REPEATS = 3
 
@@ -833,7 +836,7 @@ def simulate_one(args) -> tuple:
         prog_regs = max(p.n_regs for p in orig.values())
         cfg = scaled_preset(gpu_name, n_sm, bps, prog_regs)
         relabeled = {k: _relabel_memory(p) for k, p in orig.items()}
-        pkey = (variant, True) if TWO_OPERAND_MINMAX else variant
+        pkey = (variant, TWO_OPERAND_MINMAX)
         BT.PROGRAMS[pkey] = relabeled
         try:
             dev = warm_device(cfg)
@@ -883,6 +886,12 @@ def simulate(measured: str, out: str, n_sm: int, jobs: int, only: list[str] | No
     todo = [(s, g, k, n_sm, measured) for s, g, k in order
             if key(s, g, k) in meas["configs"] and f"{key(s, g, k)}@{n_sm}" not in res
             and (not only or any(o in key(s, g, k) for o in only))]
+    if not BATCH_PORT_CURRENT and any(k in BATCH for _, _, k, _, _ in todo):
+        # the measured CUDA port collects leaves with the loop from before batch.py's fix: a
+        # simulation of today's programs would compare two different programs
+        print("skipping batch tracing: gpu_kernels.cu's leaf collection predates batch.py's "
+              "(the committed batch records simulate the port's loop)", flush=True)
+        todo = [t for t in todo if t[2] not in BATCH]
     print(f"{len(todo)} configurations to simulate on {n_sm} SMs", flush=True)
     with ProcessPoolExecutor(jobs) as ex:
         for k, rec in ex.map(simulate_one, todo):

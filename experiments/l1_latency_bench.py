@@ -167,14 +167,13 @@ def measure(out_path: str) -> None:
                     samples.append(spans.get() / ITERS)
                 cyc = np.concatenate(samples)
                 per_sm = np.bincount(smids.get(), minlength=n_sm)
-                res["results"][key(width, lines, warps, path)] = {
+                r = res["results"][key(width, lines, warps, path)] = {
                     "width": width, "lines": lines, "warps_per_sm": warps, "path": path,
                     "sectors": sectors_per_request(width, lines),
                     "cycles_per_load_median": float(np.median(cyc)), "cycles_per_load_max": float(cyc.max()),
                     "cycles_per_load_min": float(cyc.min()),
                     "warps_on_sm_max": int(per_sm.max()), "warps_on_sm_min": int(per_sm[per_sm > 0].min()),
                 }
-                r = res["results"][key(width, lines, warps, path)]
                 print(f"{key(width, lines, warps, path):22s} {r['cycles_per_load_median']:8.1f} cycles/load "
                       f"(sm warps {r['warps_on_sm_min']}-{r['warps_on_sm_max']})", flush=True)
     res["l2_retention"] = l2_retention(cp, mod, n_sm, sink)

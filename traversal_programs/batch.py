@@ -264,17 +264,18 @@ COLLECT_VARIANTS = {"plain": None, "warp": 0, "25": 8, "50": 16}
 
 
 def programs(collect: str = "plain", two_operand_minmax: bool = False) -> dict:
-    """The three programs of a leaf-collection variant, built once (PROGRAMS, keyed by variant, and
-    by (variant, True) for the two-operand min/max form of depth_first.build_kernel)."""
+    """The three programs of a leaf-collection variant, built once (PROGRAMS, keyed by (variant,
+    two_operand_minmax): the min/max form of depth_first.build_kernel)."""
     if collect not in COLLECT_VARIANTS:
         raise ValueError(f"unknown leaf-collection variant {collect!r}; choose one of {list(COLLECT_VARIANTS)}")
-    k = (collect, True) if two_operand_minmax else collect
+    k = (collect, two_operand_minmax)
     if k not in PROGRAMS:
         th = COLLECT_VARIANTS[collect]
+        plain = PROGRAMS.get(("plain", False), {})  # compaction and intersection have no slab test
         PROGRAMS[k] = dict(collect=build_collect(two_operand_minmax) if th is None
                            else build_collect_persistent(th, two_operand_minmax),
-                           compact=PROGRAMS.get("plain", {}).get("compact") or build_compact(),
-                           intersect=PROGRAMS.get("plain", {}).get("intersect") or build_intersect())
+                           compact=plain.get("compact") or build_compact(),
+                           intersect=plain.get("intersect") or build_intersect())
     return PROGRAMS[k]
 
 

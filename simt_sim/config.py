@@ -64,6 +64,8 @@ FIELD_RULES = {
     "ro_enabled": ("bool", None), "ro_via_l1": ("bool", None),
     "ro_bytes": ("int", POSITIVE), "ro_line": ("int", POSITIVE), "ro_ways": ("int", POSITIVE),
     "ro_hit_latency": ("int", 1), "mshrs_per_sm": ("int", POSITIVE), "replays": ("bool", None),
+    "l1_tag_line_bytes": ("int", POSITIVE), "l1_tag_cycles_per_line": ("number", 0),
+    "l1_tag_line_spacing": ("number", 0),
     "sector_bytes": ("int", POSITIVE),
     "l2_bytes": ("int", POSITIVE), "l2_line": ("int", POSITIVE), "l2_ways": ("int", POSITIVE),
     "l2_banks": ("int", POSITIVE), "l2_hit_latency": ("int", 1), "l2_bank_bytes_per_cycle": ("number", POSITIVE),
@@ -147,6 +149,14 @@ class GPUConfig:
     ro_ways: int = 6
     ro_hit_latency: int = 110
     mshrs_per_sm: int = 32
+    # The L1 tag stage (Volta and later): one stage per SM, shared by its schedulers, looks up the
+    # distinct `l1_tag_line_bytes` lines of each global / local / read-only request, spending
+    # `l1_tag_cycles_per_line` SM cycles on each (0: not modelled, as for Fermi and Kepler, whose
+    # replays already serialize a request's lines); the lines of one request reach the cache
+    # `l1_tag_line_spacing` cycles apart (the extra latency of a divergent request).
+    l1_tag_line_bytes: int = 128
+    l1_tag_cycles_per_line: float = 0.0
+    l1_tag_line_spacing: float = 1.0
     replays: bool = True  # every transaction after the first costs an issue slot (Fermi/Kepler)
     sector_bytes: int = 32
     # -- L2 (shared, banked by address) -------------------------------------------------------------------
@@ -190,6 +200,8 @@ class GPUConfig:
             need(sets > 0 and _pow2(sets), f"{prefix} must have a power-of-two number of sets (got {sets})")
         need(_pow2(self.sector_bytes) and self.sector_bytes <= min(self.l1_line, self.l2_line),
              "sector_bytes must be a power of two no larger than the lines")
+        need(_pow2(self.l1_tag_line_bytes) and self.l1_tag_line_bytes >= self.sector_bytes,
+             "l1_tag_line_bytes must be a power of two no smaller than sector_bytes")
         need(self.shared_banks in (16, 32), "shared_banks must be 16 or 32")
         need(self.two_level_active >= 1, "two_level_active must be >= 1")
         need(_pow2(self.dram_interleave) and self.dram_interleave >= self.l2_line, "dram_interleave: power of two >= l2_line")
@@ -316,13 +328,20 @@ H100 = GPUConfig(
     alu_latency=4, mul_latency=4, sfu_latency=16, branch_latency=4,
     core_mhz=1980.0, dram_mhz=2619.0,  # boost clock; HBM3 5120-bit: 3.35 TB/s [NV-H]
     # L1 in 32-B lines: Volta+ L1 tags 128-B lines but fills and returns 32-B sectors; a request costs its
-    # scheduler's load/store unit one cycle per sector, i.e. 4 sectors per SM cycle, as measured on the
+    # scheduler's load/store unit one cycle per sector, i.e. 4 sectors (128 B) per SM cycle, as measured on the
     # device machine's H100 (timing_measured.json "microbench" l1_gather: 16-sector coalesced LDG.128 at
-    # 0.18-0.28 requests, 32-sector divergent ones at 0.13-0.20 requests per SM cycle). 128-B lines cost a
-    # cycle per line (16 sectors per cycle) and fetched whole lines, prefetching neighbouring BVH nodes.
-    l1_bytes=192 * 1024, l1_line=32, l1_ways=6, l1_hit_latency=33, ro_via_l1=True,  # [LUO24]
+    # 0.18-0.28 requests, 32-sector divergent ones at 0.13-0.20 requests per SM cycle), and the SM's one
+    # tag stage (l1_tag_* below) looks up a request's distinct 128-B lines, one per SM cycle. 128-B L1 lines
+    # cost a cycle per line (16 sectors per cycle) and fetched whole lines, prefetching neighbouring nodes.
+    l1_bytes=192 * 1024, l1_line=32, l1_ways=6, l1_hit_latency=36, ro_via_l1=True,  # see l1_tag_* below
     ro_bytes=192 * 1024, ro_line=32, ro_ways=6, ro_hit_latency=33,
     replays=False,
+    # L1 tag stage: measured on the device machine's H200 (same GH100 SM) by experiments/l1_latency_bench.py
+    # (results/h100/l1_latency_measured.json): with 8-32 warps per SM chasing pointers through an
+    # L1-resident table, a round of W warps x k distinct 128-B lines per request took W * k cycles for every
+    # k = 4..32 and 4-B or 16-B loads (one line per SM cycle, whatever the sectors or schedulers); one warp
+    # alone took 39.8 + 2.28 (k - 1) cycles (1 -> 32 lines: 39.8 -> 110.5).
+    l1_tag_line_bytes=128, l1_tag_cycles_per_line=1.0, l1_tag_line_spacing=2.28,
     # L2 and DRAM latencies calibrated on the device machine's H100 SXM by experiments/h100_microbench.py
     # (results/h100/microbench_h100.json): a random pointer chase over 128-B lines took 39.7 cycles per
     # load from L1, 381.7 from L2 (near and far partitions mixed; [LUO24] quotes ~260 for near hits),

@@ -28,11 +28,11 @@ from .state import LEVEL_L2, Cache, new_cache  # noqa: F401  (new_cache re-expor
 MC_L1_ACCESS, MC_L1_HIT, MC_L1_MISS, MC_RO_ACCESS, MC_RO_HIT, MC_RO_MISS = 0, 1, 2, 3, 4, 5
 MC_L2_ACCESS, MC_L2_HIT, MC_L2_MISS, MC_L2_WRITEBACK, MC_DRAM_READ_BYTES, MC_DRAM_WRITE_BYTES = 6, 7, 8, 9, 10, 11
 MC_MSHR_STALL_EVENTS, MC_ATOMICS, MC_ATOMIC_CONFLICTS, MC_SHARED_REQUESTS, MC_SHARED_BANK_CONFLICTS = 12, 13, 14, 15, 16
-MC_L1_WRITEBACK, MC_L1_EVICT_ON_WRITE, MC_MSHR_MERGES = 17, 18, 19
-N_MEM_COUNTERS = 20
+MC_L1_WRITEBACK, MC_L1_EVICT_ON_WRITE, MC_MSHR_MERGES, MC_L1_TAG_LOOKUPS = 17, 18, 19, 20
+N_MEM_COUNTERS = 21
 # float accumulators in mem_fctr
-MF_DRAM_BUSY, MF_L2_BUSY, MF_MSHR_WAIT = 0, 1, 2
-N_MEM_FCOUNTERS = 3
+MF_DRAM_BUSY, MF_L2_BUSY, MF_MSHR_WAIT, MF_L1_TAG_WAIT = 0, 1, 2, 3
+N_MEM_FCOUNTERS = 4
 # access counters of each per-SM level: (accesses, hits, misses)
 LEVEL_COUNTERS = ((MC_L1_ACCESS, MC_L1_HIT, MC_L1_MISS), (MC_RO_ACCESS, MC_RO_HIT, MC_RO_MISS))
 assert all(LEVEL_COUNTERS[k] == (3 * k, 3 * k + 1, 3 * k + 2) for k in range(2))
@@ -551,6 +551,16 @@ def _global_timing(space, is_load, is_store, n_words, sm, cycle, icfg, fcfg, ms,
     out[3] = n_lines - 1 if icfg[K.IC_REPLAYS] != 0 else 0
     done = np.float64(cycle)
     global_front = icfg[K.IC_FRONT_GLOBAL + isa.SPACE_GLOBAL]
+    # the L1 tag stage (Volta+): the SM's one stage looks the request's distinct tag lines up,
+    # tag_cycles each, after the requests before it; its lines reach the cache tag_spacing apart
+    tag_cycles = fcfg[K.FC_TAG_CYCLES]
+    t_start = np.float64(cycle)
+    tag_shift = 0
+    n_tag = 0
+    if tag_cycles > 0.0 and (is_load or is_store):
+        t_start = max(t_start, ms.tag_free[sm])
+        mem_fctr[MF_L1_TAG_WAIT] += t_start - cycle
+        tag_shift = log2_pow2(icfg[K.IC_TAG_LINE])
     if not (is_load or is_store):
         # global atomics: performed at L2, lanes on the same address serialize
         mem_ctr[MC_ATOMICS] += n_words
@@ -578,9 +588,20 @@ def _global_timing(space, is_load, is_store, n_words, sm, cycle, icfg, fcfg, ms,
         mem_ctr[MC_ATOMIC_CONFLICTS] += n_words - distinct
         out[0] = done
         return
+    tag_buf = scr.line  # free here: coalesce's line list is only counted
     for i in range(n_seg):
-        t_issue = np.float64(cycle + i)  # the LSU handles one transaction per cycle
         addr_seg = seg_buf[i] * seg
+        if tag_cycles > 0.0:
+            tag = addr_seg >> tag_shift
+            k = 0
+            while k < n_tag and tag_buf[k] != tag:
+                k += 1
+            if k == n_tag:
+                tag_buf[k] = tag
+                n_tag += 1
+            t_issue = t_start + k * fcfg[K.FC_TAG_SPACING]
+        else:
+            t_issue = np.float64(cycle + i)  # the LSU handles one transaction per cycle
         if is_load:
             if level >= 0:
                 # per-SM level k counts into mem_ctr[3k], [3k + 1], [3k + 2] (LEVEL_COUNTERS)
@@ -600,6 +621,9 @@ def _global_timing(space, is_load, is_store, n_words, sm, cycle, icfg, fcfg, ms,
                     mem_ctr[MC_L1_EVICT_ON_WRITE] += 1
             t = l2_request(ms, addr_seg, seg, True, False, t_issue, stamp, icfg, fcfg, mem_ctr, mem_fctr, 0.0)
         done = max(done, t)
+    if tag_cycles > 0.0:
+        ms.tag_free[sm] = t_start + n_tag * tag_cycles
+        mem_ctr[MC_L1_TAG_LOOKUPS] += n_tag
     out[0] = done
 
 

@@ -9,7 +9,8 @@ Records (one field = one array; shapes in the comments):
   Scheds    per scheduler (n_sm * n_schedulers) and per SM: issue-slot state and sampling state
   Cache     one cache level: (instances, sets, ways) tag / lru / ready / dirty
   MemSys    device memory, shared memory, the cache levels (a tuple of Cache, indexed by level id),
-            L2 bank and DRAM channel free times, MSHRs, the allocation table, the jitter RNG
+            L2 bank and DRAM channel free times, MSHRs, each SM's L1 tag-stage free time, the
+            allocation table, the jitter RNG
   Counters  everything the engine counts (read by stats.KernelStats)
   Scratch   fixed-size buffers the units reuse (lane staging, coalescer lists, scan lists)
 
@@ -29,7 +30,7 @@ Blocks = namedtuple("Blocks", "state ctaid live bar")
 Scheds = namedtuple("Scheds", "busy last unit_free vec since next sample_at wait_reason wait_since inner_count "
                               "sm_next sm_live mshr_seen_cycle mshr_seen_free")
 Cache = namedtuple("Cache", "tag lru ready dirty")
-MemSys = namedtuple("MemSys", "mem_u shared_u caches l2_bank_free dram_free mshr alloc_start alloc_end rng")
+MemSys = namedtuple("MemSys", "mem_u shared_u caches l2_bank_free dram_free mshr tag_free alloc_start alloc_end rng")
 Counters = namedtuple("Counters", "ctr hist stall sched_stall mem_ctr mem_fctr gctr warp_ctr pc_ctr err loop loop_f")
 Scratch = namedtuple("Scratch", "lane_u lane_f seg sec word line mem_out scan_region scan_reason")
 

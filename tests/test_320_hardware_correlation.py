@@ -118,9 +118,11 @@ def test_324_simt_efficiency_matches_the_h100():
 
 
 def test_326_divergent_load_latency_in_the_h100_model():
-    """The simulator side of experiments/l1_latency_bench.py (the GPU side is not measured yet):
-    each lane chases its own pointer through an L1-resident table, a request touching k lines of
-    32 / k consecutive lanes (4-B loads), 520 timed dependent loads per warp."""
+    """The simulator side of experiments/l1_latency_bench.py: each lane chases its own pointer
+    through an L1-resident table, a request touching k distinct 128-B lines of 32 / k consecutive
+    lanes (4-B loads), 520 timed dependent loads per warp. The H100 preset's L1 tag stage looks up
+    one line per SM cycle (l1_tag_cycles_per_line = 1) and a request's lines reach the cache
+    2.28 cycles apart (l1_tag_line_spacing), both measured on the GPU (test_327)."""
     import sys
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
     import l1_latency_bench as LB
@@ -128,14 +130,20 @@ def test_326_divergent_load_latency_in_the_h100_model():
     def cycles(lines, warps, **cfg):
         return LB.simulate_one("H100", 4, lines, warps, "l1", iters=520, **cfg)
 
-    # one warp: 33-cycle L1 hit + one cycle per further 32-B sector (the scheduler's LSU takes one
-    # per cycle) + the address imad (4): 1 line = 4 sectors -> 40, 8 lines -> 44, 32 lines -> 68
-    assert [cycles(k, 1) for k in (1, 8, 32)] == [40.0, 44.0, 68.0]
-    # 32 warps of 32-sector requests: 8 per scheduler x 32 LSU cycles = 256 cycles per round
-    assert 256 <= cycles(32, 32) <= 264
+    # one warp: 36-cycle L1 hit + 2.28 per further line, rounded up to the cycle when the loaded
+    # register is ready, + the address imad (4): 1 line -> 36 + 4 = 40; 8 lines -> ceil(36 + 7 x
+    # 2.28 = 51.96) + 4 = 56; 32 lines -> ceil(36 + 31 x 2.28 = 106.68) + 4 = 111
+    assert [cycles(k, 1) for k in (1, 8, 32)] == [40.0, 56.0, 111.0]
+    # 32 warps of 32-line requests: the SM's one tag stage, 32 x 32 lines = 1024 cycles per round
+    # (the four schedulers' load/store units, a sector per cycle each, would allow 256)
+    assert 1020 <= cycles(32, 32) <= 1026
+    # without the tag stage (Fermi/Kepler presets have none) the schedulers' LSUs bound it: 8 warps
+    # per scheduler x 32 sectors = 256 cycles per round
+    assert 256 <= cycles(32, 32, l1_tag_cycles_per_line=0.0) <= 264
     # 32 warps of 1-line requests under round robin: issue-bound, 8 warps x 6 instructions per
-    # iteration (isetp, bra, imad, ld, iadd, bra) = 48 cycles per round; GTO (the preset's policy)
-    # lets the oldest warps run ahead and all reach their loads together, so it hides less latency
+    # iteration (isetp, bra, imad, ld, iadd, bra) = 48 cycles per round (the tag stage needs 32);
+    # GTO (the preset's policy) lets the oldest warps run ahead and all reach their loads together,
+    # so it hides less latency
     lrr, gto = cycles(1, 32, policy="lrr"), cycles(1, 32, policy="gto")
     assert 48 <= lrr < 49 and gto > 1.5 * lrr
 
@@ -163,12 +171,24 @@ def test_327_divergent_loads_measured_on_the_gpu():
     # 32 warps x k lines per round (4-B loads: k sectors for k >= 4; 16-B loads: 4-32 sectors)
     for width, lines in ((4, 4), (4, 8), (4, 16), (4, 32), (16, 4), (16, 8), (16, 16), (16, 32)):
         assert gpu(width, lines, 32) == pytest.approx(32 * lines, rel=0.02)
-    # ... and one warp's request takes about 2.3 cycles more per further line (39.8 -> 110.5 cycles)
-    assert (gpu(4, 32, 1) - gpu(4, 1, 1)) / 31 == pytest.approx(2.3, abs=0.1)
-    assert gpu(4, 1, 1) == pytest.approx(sim(4, 1, 1), abs=0.5)  # a 1-line hit: 39.8 against 40
-    # the simulator's L1 takes a sector per cycle per scheduler (4 per SM cycle): up to 3.9x the
-    # GPU's rate for divergent requests (262 against 1024 cycles), the defect docs/hardware_correlation.md
-    # names as the leading cause of the speed error (not fixed yet)
-    assert gpu(4, 32, 32) / sim(4, 32, 32) == pytest.approx(3.91, abs=0.05)
+    # ... and one warp's request takes about 2.3 cycles more per further line (39.8 -> 110.5 cycles):
+    # the preset's l1_tag_line_spacing, (110.5 - 39.8) / 31 = 2.28
+    assert (gpu(4, 32, 1) - gpu(4, 1, 1)) / 31 == pytest.approx(2.28, abs=0.01)
+    # the simulator's L1 tag stage reproduces both: every L1 pattern with 4 or more lines per request
+    # within 2% under load (32 warps per SM), and within 3 cycles for one warp alone
+    for width, lines in ((4, 4), (4, 8), (4, 16), (4, 32), (16, 8), (16, 16), (16, 32)):
+        assert sim(width, lines, 32) == pytest.approx(gpu(width, lines, 32), rel=0.02)
+    for width, lines in ((4, 1), (4, 2), (4, 4), (4, 8), (4, 16), (4, 32), (16, 4), (16, 8), (16, 16), (16, 32)):
+        assert abs(sim(width, lines, 1) - gpu(width, lines, 1)) <= 3.0
+    # before the tag stage (one sector per scheduler per cycle) 32-line requests under load ran 3.9x
+    # too fast (262 against 1024 cycles); now 1024
+    assert sim(4, 32, 32) == pytest.approx(1024, rel=0.005)
+    # known misses, kept visible: 16-B loads of 4 lines per request at 32 warps (sector-bound in the
+    # model: 8 warps x 16 sectors per scheduler = 128 + latency, 144 against 130), 1-line requests at
+    # 32 warps (GTO hides less than the GPU's scheduler: test_326), and the L2 path, where one SM with
+    # 1/132 of the L2 banks is up to 2.6x slower than all 132 SMs reading the same 64 KB
+    assert sim(16, 4, 32) / gpu(16, 4, 32) == pytest.approx(1.11, abs=0.03)
+    assert sim(4, 1, 32) / gpu(4, 1, 32) > 1.4
+    assert sim(4, 32, 32, "l2") / gpu(4, 32, 32, "l2") > 2.0
     # the committed simulation is what the simulator gives now (one warp, exact)
-    assert LB.simulate_one("H200", 4, 8, 1, "l1") == sim(4, 8, 1) == 44.0
+    assert LB.simulate_one("H200", 4, 8, 1, "l1") == sim(4, 8, 1) == 56.0

@@ -279,23 +279,30 @@ DF_KERNEL(dynamic_fetch_75, false, 1, true, 24)
 // state per ray (int4): node, stack pointer (word index), hit t (float bits), hit row
 
 // Traverse, appending reached leaves to the slice `cand`, until the BVH is exhausted or `limit`
-// leaves are collected; TH > 0: the warp leaves early when fewer than TH lanes still collect.
+// leaves are collected; TH > 0: the warp leaves early when fewer than TH lanes still collect (unless
+// the warp found the active list used up: `drained`). As batch.py's _collect_loop: one loop of inner
+// steps, each followed by the appends of the leaves it reached, so no lane waits at a leaf for the
+// others; the fetch check runs after every step.
+__device__ __forceinline__ void append_leaves(Ray& r, GlobalStack& st, int* cand, int& count, int limit)
+{
+    while (r.node < 0 && count < limit) {
+        cand[count] = r.node;
+        count++;
+        r.node = st.pop(r.sp);
+    }
+}
+
 template <int TH, bool COUNT>
 __device__ __forceinline__ void collect_loop(Ray& r, const float4* __restrict__ nodes, GlobalStack& st, int* cand,
-                                             int& count, int limit, Counters& cnt)
+                                             int& count, int limit, bool drained, Counters& cnt)
 {
-    while (r.node != SENTINEL && count < limit) {
-        while ((unsigned)r.node < (unsigned)SENTINEL) {
-            count_lanes<COUNT>(cnt.steps, cnt.step_lanes);
-            inner_step(r, nodes, st);
-        }
-        while (r.node < 0 && count < limit) {
-            cand[count] = r.node;
-            count++;
-            r.node = st.pop(r.sp);
-        }
+    append_leaves(r, st, cand, count, limit);  // a leaf this ray stopped at in the last pass (its slice was full)
+    while ((unsigned)r.node < (unsigned)SENTINEL && count < limit) {
+        count_lanes<COUNT>(cnt.steps, cnt.step_lanes);
+        inner_step(r, nodes, st);
+        append_leaves(r, st, cand, count, limit);
         if constexpr (TH > 0) {
-            if (__popc(__activemask()) < TH) break;
+            if (__popc(__activemask()) < TH && !drained) break;
         }
     }
 }
@@ -320,7 +327,7 @@ __device__ __forceinline__ void batch_collect_body(const float4* __restrict__ ra
     load_state(r, state, ray);
     GlobalStack st{stacks + ray, n_rays};
     int count = 0;
-    collect_loop<0, COUNT>(r, nodes, st, cand + (size_t)i * slice, count, limit, cnt);
+    collect_loop<0, COUNT>(r, nodes, st, cand + (size_t)i * slice, count, limit, false, cnt);
     *(int2*)&state[ray] = make_int2(r.node, r.sp);
     cand_count[i] = count;
     flush<COUNT>(cnt, counters);
@@ -335,6 +342,7 @@ __device__ __forceinline__ void batch_collect_fetch_body(const float4* __restric
     Counters cnt = {0, 0, 0, 0};
     GlobalStack st{stacks, n_rays};
     int slot = -1, count = 0, ray = 0;
+    bool drained = false;  // this warp found the active list used up: no more refills
     int* c = cand;
     r.node = SENTINEL;
     for (;;) {
@@ -344,9 +352,11 @@ __device__ __forceinline__ void batch_collect_fetch_body(const float4* __restric
             cand_count[slot] = count;
         }
         const int next = warp_append(fin, slot_counter);
+        if (fin) slot = next;
+        const bool none_left = fin && slot >= n_active;
+        if (__ballot_sync(__activemask(), none_left)) drained = true;
         if (fin) {
-            slot = next;
-            if (slot >= n_active) { flush<COUNT>(cnt, counters); return; }
+            if (none_left) { flush<COUNT>(cnt, counters); return; }
             ray = active[slot];
             c = cand + (size_t)slot * slice;
             load_ray(r, rays, ray, true);
@@ -354,7 +364,7 @@ __device__ __forceinline__ void batch_collect_fetch_body(const float4* __restric
             st.col = stacks + ray;
             count = 0;
         }
-        collect_loop<TH, COUNT>(r, nodes, st, c, count, limit, cnt);
+        collect_loop<TH, COUNT>(r, nodes, st, c, count, limit, drained, cnt);
     }
 }
 

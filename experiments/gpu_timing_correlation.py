@@ -805,6 +805,10 @@ def sim_metrics(stats_list, progs, orig_progs, n_rays_scaled) -> dict:
         "dram_bytes": dram, "dram_utilization": dram / time_s / peak if time_s else 0.0,
         "l2_busy": mem("l2_busy_cycles") / (cycles * cfg["l2_banks"]) if cycles else 0.0,
         "dram_busy": mem("dram_busy_cycles") / (cycles * cfg["dram_channels"]) if cycles else 0.0,
+        # the L1 tag stage's busy fraction (one stage per SM; ncu's L1TEX throughput is led by it)
+        "l1_tag_busy": mem("l1_tag_lookups") * cfg.get("l1_tag_cycles_per_line", 0.0) / (cycles * cfg["n_sm"])
+        if cycles else 0.0,
+        "l1_tag_wait_cycles": mem("l1_tag_wait_cycles"),
         "stall_groups": groups, "top_stalls": [[k, f] for f, k in top],
         "wall_s": sum(s.engine.get("wall_s", 0.0) for s in stats_list),
     }
@@ -933,6 +937,7 @@ def compare(measured: dict, ncu: dict, simulated: dict, n_sm=COMPARED_SMS) -> di
                                    "step_efficiency": sim["step_efficiency"], "test_efficiency": sim["test_efficiency"],
                                    "stall_groups": sim["stall_groups"], "top_stalls": sim["top_stalls"],
                                    "l2_busy": sim["l2_busy"], "dram_busy": sim["dram_busy"],
+                                   "l1_tag_busy": sim.get("l1_tag_busy", 0.0),
                                    "warp_insts": sim["warp_insts"] * sim.get("full_sms", 132) / sim["n_sm"]}})
     for r in rows:
         m, sm = r["measured"], r["simulated"]
@@ -944,7 +949,8 @@ def compare(measured: dict, ncu: dict, simulated: dict, n_sm=COMPARED_SMS) -> di
             # limiter verdicts: ncu's SM vs memory throughput (% of peak); the simulator's issue-slot
             # use vs its busiest memory level
             r["limiter_measured"] = "compute" if m["sm_throughput_pct"] >= m["memory_throughput_pct"] else "memory"
-            r["limiter_simulated"] = ("compute" if sm["issue_slot_utilization"] >= max(sm["l2_busy"], sm["dram_busy"])
+            r["limiter_simulated"] = ("compute" if sm["issue_slot_utilization"] >= max(sm["l2_busy"], sm["dram_busy"],
+                                                                                       sm["l1_tag_busy"])
                                       else "memory")
     summary = {"configs": len(rows)}
     if rows:

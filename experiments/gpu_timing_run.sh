@@ -22,9 +22,11 @@ nvidia-smi --query-gpu=clocks.sm,clocks.mem,power.draw,temperature.gpu --format=
 ncu --query-metrics > /tmp/b/query_metrics.txt 2>&1
 M_df=$(python3 $DRV ncu-metrics /tmp/b/query_metrics.txt df); M_batch=$(python3 $DRV ncu-metrics /tmp/b/query_metrics.txt batch)
 echo "df metrics: $M_df"
-# most informative first: each scene's extremes, then the middle generation, then batch
-for job in "df sibenik 1" "df conference 3" "df sibenik 3" "df conference 1" "df sibenik 2" "df conference 2" \
-           "batch sibenik 1" "batch conference 3" "batch sibenik 3" "batch conference 1" "batch sibenik 2" "batch conference 2"; do
+# most informative first: each scene's extremes, then the middle generation, then batch;
+# NCU_JOBS="batch sibenik 1;batch conference 3" runs only those passes
+NCU_JOBS=${NCU_JOBS:-"df sibenik 1;df conference 3;df sibenik 3;df conference 1;df sibenik 2;df conference 2;batch sibenik 1;batch conference 3;batch sibenik 3;batch conference 1;batch sibenik 2;batch conference 2"}
+IFS=';' read -ra JOBS <<< "$NCU_JOBS"
+for job in "${JOBS[@]}"; do
   set -- $job; part=$1; scene=$2; gen=$3
   if [ $SECONDS -gt $BUDGET ]; then echo "skip ncu $part $scene $gen (budget)"; continue; fi
   t0=$SECONDS

@@ -287,3 +287,56 @@ def test_314_preset_peak_bandwidths():
     expect = {"GT540M": 28.8, "GTX590": 163.9, "GTX680": 192.3, "H100": 3352.3}
     for name, gbps in expect.items():
         assert PRESETS[name].derived()["peak_dram_gbps"] == pytest.approx(gbps, rel=0.001)
+
+
+def _tag_stage_kernel(stride_words):
+    """Each lane loads src + lane * stride_words * 4 twice: a warm-up load (fills L1), then, after a
+    barrier, the timed one between two clock reads (t1 - t0 = the load's latency + 2)."""
+    b = KernelBuilder(f"tag_stage_s{stride_words}")
+    src, out = b.param("src"), b.param("out")
+    lane = b.s2r("laneid")
+    addr = b.imad(lane, 4 * stride_words, src)
+    b.iadd(b.ld("global", addr), 0)  # waits for the warm-up load
+    b.barrier()
+    t0 = b.s2r("clock")
+    w = b.ld("global", addr)  # issues 1 cycle after t0: L1 hits
+    b.iadd(w, 0)  # issues when the load's registers are ready
+    t1 = b.s2r("clock")  # 1 cycle after that
+    tid = b.s2r("tid")
+    b.st("global", b.imad(tid, 8, out), t0)
+    b.st("global", b.imad(tid, 8, out), t1, offset=4)
+    return b.build()
+
+
+def test_315_exact_l1_tag_stage_timing():
+    from simt_sim.config import H100
+    cfg = H100.with_(n_sm=1)
+
+    def run(stride_words, threads):
+        dev = Device(cfg)
+        src = dev.upload(np.zeros(32 * 32 * 2, np.uint32))
+        out = dev.malloc(8 * threads)
+        st = dev.launch(_tag_stage_kernel(stride_words), 1, threads, {"src": src, "out": out})
+        t = dev.download(out, 2 * threads, np.int32).reshape(-1, 2)
+        return st, t[::32, 1] - t[::32, 0]  # lane 0 of each warp
+
+    # one warp, 32 lanes on 32 distinct 128-B lines: the load issues at L = t0 + 1, its last line
+    # enters the L1 at L + 31 x 2.28 = L + 70.68 and hits (36): done at L + 106.68, registers ready
+    # at L + 107, the iadd issues then and t1 one cycle later: t1 - t0 = 1 + 107 + 1 = 109
+    st, dt = run(32, 32)
+    assert dt.tolist() == [109]
+    # 2 loads x 32 lines + 2 stores x 2 lines (32 lanes x 8 B of t0 / t1 = 256 B)
+    assert st.memory["l1_tag_lookups"] == 2 * 32 + 2 * 2
+    assert st.memory["l1_tag_wait_cycles"] == 0.0
+    # one line (32 consecutive words): 1 + 36 + 1 = 38
+    st, dt = run(1, 32)
+    assert dt.tolist() == [38] and st.memory["l1_tag_lookups"] == 2 * 1 + 2 * 2
+    # two warps on two schedulers, both loads issued in the same cycle (after the launch and after
+    # the barrier): the SM's one tag stage takes warp 0's 32 lines first, so warp 1's request waits
+    # 32 cycles, twice (warm-up and timed load): 64 wait cycles; its timed load takes 109 + 32
+    st, dt = run(32, 64)
+    assert dt.tolist() == [109, 141]
+    assert st.memory["l1_tag_wait_cycles"] == 64.0 and st.memory["l1_tag_lookups"] == 4 * 32 + 2 * 4
+    # the Fermi/Kepler presets have no tag stage: nothing looked up, nothing waited
+    st, _, _ = launch(load_pattern_kernel(32), inputs={"src": np.zeros(32 * 32, np.uint32)})
+    assert st.memory["l1_tag_lookups"] == 0 and st.memory["l1_tag_wait_cycles"] == 0.0

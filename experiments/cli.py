@@ -268,7 +268,7 @@ def _cmd_kernels(args) -> int:
         for phase, prog in BF.programs(variant).items():
             if variant == "breadth_first" or phase == "intersect":
                 print(f"{variant + '/' + phase:28s} {len(prog):4d} instructions, {prog.n_regs:3d} registers")
-    counts = DF.instruction_counts(DF.build_kernel("while_while"))
+    counts = DF.instruction_counts()
     print(f"\ninner-node step: {counts['inner_node_step']} instructions (SASS-level kernels: about 40-50); "
           f"leaf with one full ray-triangle test: {counts['leaf_with_one_triangle_test']} (about 30-35 per test)")
     return 0

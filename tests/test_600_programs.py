@@ -123,7 +123,7 @@ def test_608_functional_mode_gives_the_same_hits_and_instructions():
 
 
 def test_609_instruction_counts_are_lean():
-    counts = DF.instruction_counts(DF.build_kernel("while_while"))
+    counts = DF.instruction_counts()
     # published SASS-level counts: inner-node step about 40-50, ray-triangle test about 30-35;
     # ours: 47 per step, 46 for a leaf with one full test (including the leaf loop's terminator
     # check and the loop overhead)
@@ -217,8 +217,8 @@ def test_614_two_operand_minmax_form_is_the_same_traversal(kernel):
     inner-node step has 8 more (49 -> 57) and every warp executes 8 x its inner steps more."""
     from traversal_programs import batch as BT
 
-    assert DF.instruction_counts(None)["inner_node_step"] + 8 == \
-        DF.instruction_counts(None, two_operand_minmax=True)["inner_node_step"] == 57
+    assert DF.instruction_counts()["inner_node_step"] + 8 == \
+        DF.instruction_counts(two_operand_minmax=True)["inner_node_step"] == 57
     work = _work("default")
     for g in (1, 3):
         gen = work.rays(0, g)

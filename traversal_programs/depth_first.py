@@ -411,9 +411,10 @@ def trace(dev, spec: KernelSpec | str, bvh, rays: np.ndarray, scene_addrs=None, 
     return TraceRun(spec.name, out[:, 0].view(np.float32).copy(), out[:, 1].view(np.int32).copy(), stats, grid, block)
 
 
-def instruction_counts(program: Program, two_operand_minmax: bool = False) -> dict:
+def instruction_counts(two_operand_minmax: bool = False) -> dict:
     """Static instruction counts of the inner-node step and the ray-triangle test, for the
-    comparison with the published SASS-level counts (about 40-50 and 30-35)."""
+    comparison with the published SASS-level counts (about 40-50 and 30-35). Every depth-first
+    kernel emits the same step and test (built here once more, as the kernels build them)."""
     from simt_sim.builder import KernelBuilder as _KB
 
     b = _KB("count")

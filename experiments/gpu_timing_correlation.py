@@ -62,8 +62,9 @@ COMPARED_SMS = (132, SIMULATED_SMS)
 # (12 FMNMX per child box; the study's Kepler form has 3-operand vmin/vmax: 8), so that the two sides
 # execute the same arithmetic instruction for instruction (depth_first.build_kernel)
 TWO_OPERAND_MINMAX = True
-# gpu_kernels.cu's leaf collection is the while-while loop batch.py had before its fix (append in the
-# step that reaches a leaf); until it is ported and measured again, batch tracing is not re-simulated
+# the committed measurement of batch tracing ran gpu_kernels.cu's earlier leaf collection, the while-while
+# loop batch.py had before its fix (append in the step that reaches a leaf); the port now has batch.py's
+# loop, but until it is measured again batch tracing is not re-simulated (set True with a new measurement)
 BATCH_PORT_CURRENT = False
 TIMED_LAUNCHES = 9
 BATCH_REPEATS = 3
@@ -1060,6 +1061,22 @@ def report_markdown(measured: dict, ncu: dict, simulated: dict, n_sm=COMPARED_SM
            "|---|---|---|---:|"]
     for k, v in s["ranking"].items():
         out.append(f"| {k} | {v['fastest_measured']} | {v['fastest_simulated']} | {v['spearman']:.2f} |")
+    if any(r["kernel"] in BATCH for r in cmp["rows"]) and not all(r["kernel"] in BATCH for r in cmp["rows"]):
+        # the depth-first kernels alone (batch rows may come from an older simulation: each record says)
+        d = compare(measured, ncu, {k: v for k, v in simulated.items() if k.split("@")[0].split("/")[2] not in BATCH},
+                    n_sm)
+        ds = d["summary"]
+        d_rows = [r for r in d["rows"] if "speed_error_per_instruction" in r]
+        out += ["", f"The {ds['configs']} depth-first configurations alone: {ds['within_15pct']} within 15% (median "
+                f"error {ds['median_abs_speed_error']:+.0%}, Pearson r {ds['pearson_mrays']:.3f}); the same fastest "
+                f"depth-first kernel in {sum(v['same_fastest'] for v in ds['ranking'].values())} of "
+                f"{len(ds['ranking'])} scene-generations (Spearman "
+                + ", ".join(f"{v['spearman']:.2f}" for v in ds["ranking"].values())
+                + f"); warp execution efficiency within 3 points {ds['wee_within_3pts']} of {ds['wee_compared']}, "
+                f"sectors per request within 15% {ds['spr_within_15pct']} of {ds['spr_compared']}, limiter verdicts "
+                f"{ds['limiter_agree']} of {ds['limiter_compared']}; at the GPU's instruction count "
+                f"{ds['within_15pct_per_instruction']} of {ds['per_instruction_compared']} within 15% (median "
+                f"{float(np.median([r['speed_error_per_instruction'] for r in d_rows])):+.0%})."]
     out += ["", table(cmp), "",
             "Warp stall reasons, share of warp cycles (GPU: ncu `smsp__warps_issue_stalled_*`, grouped as in "
             "docs/metrics.md; simulator: sampled warp states), while-while and dynamic fetch 50%:", "",

@@ -20,13 +20,13 @@ import gpu_timing_correlation as G  # noqa: E402
 import preset_bandwidth as PB  # noqa: E402
 
 
-# the committed comparison (docs/hardware_correlation.md; depth-first kernels on the whole card, batch
-# tracing on 8 SMs): no configuration within 15% (the simulator is too fast in all 84), the fastest
-# kernel agrees on both scenes' primary rays and Conference's third generation, 41 / 50 / 39 of 66
-# within the K, sectors-per-request and limiter targets, 36 of 66 within 15% at the GPU's
-# instruction count
-EXPECTED = {"within_15pct": 0, "same_fastest": 3, "wee_spr_limiter": (41, 50, 39), "pearson": 0.9367,
-            "per_instruction_within_15pct": 36}
+# the committed comparison (docs/hardware_correlation.md; depth-first kernels on the whole card with the
+# Hopper L1 tag stage, batch tracing on 8 SMs from the older simulation): 21 of 84 configurations within
+# 15% (was 0 before the tag stage), the fastest kernel agrees on Sibenik's primary rays and Conference's
+# second generation, 41 / 50 / 49 of 66 within the K, sectors-per-request and limiter targets (limiter
+# was 39), 27 of 66 within 15% at the GPU's instruction count
+EXPECTED = {"within_15pct": 21, "same_fastest": 2, "wee_spr_limiter": (41, 50, 49), "pearson": 0.9045,
+            "per_instruction_within_15pct": 27}
 
 
 def _load(name):
@@ -96,14 +96,20 @@ def test_334_table_and_summary_recomputed(cmp):
     assert len(table.splitlines()) == 2 + 84
     # measured Mrays/s of while-while on Sibenik's primary rays: 786432 rays / 0.140 ms
     assert re.search(r"\| sibenik \| 1 \| while_while \| 5619 \|", table)
-    # the issue's targets, as committed (docs/hardware_correlation.md): the simulator is too fast in
-    # every configuration; see the doc for the three causes
+    # the issue's targets, as committed (docs/hardware_correlation.md); see the doc for the causes
     assert s["within_15pct"] == EXPECTED["within_15pct"]
     assert sum(v["same_fastest"] for v in s["ranking"].values()) == EXPECTED["same_fastest"]
     assert (s["wee_within_3pts"], s["spr_within_15pct"], s["limiter_agree"]) == EXPECTED["wee_spr_limiter"]
     assert s["pearson_mrays"] == pytest.approx(EXPECTED["pearson"], abs=5e-4)
     assert s["within_15pct_per_instruction"] == EXPECTED["per_instruction_within_15pct"]
-    assert all(r["speed_error"] > 0 for r in cmp["rows"])
+    # where the simulator is still too fast: every primary-ray (generation 1) configuration, +21% to
+    # +33% for the non-speculative kernels; it is slower only on Sibenik's bounce rays (9 configurations,
+    # -16% to 0%), where the GPU's extra instructions hide behind its L1
+    err = {r["config"]: r["speed_error"] for r in cmp["rows"]}
+    assert all(e > 0.2 for k, e in err.items() if k.split("/")[1] == "1")
+    slower = sorted(k for k, e in err.items() if e <= 0)
+    assert len(slower) == 9 and all(k.startswith(("sibenik/2/", "sibenik/3/")) for k in slower)
+    assert min(err.values()) == pytest.approx(-0.156, abs=5e-4)  # sibenik/3/if_if
 
 
 def test_336_docs_block_is_up_to_date():
@@ -120,7 +126,8 @@ def test_337_what_each_simulated_record_ran():
     """Depth-first: the whole card (132 SMs, every ray of the measured launch) and the 8-SM share,
     both with the slab test in two-operand min/max as nvcc compiles it for sm_90. Batch tracing:
     8 SMs and the leaf collection the CUDA port has (the while-while loop from before the
-    simulator's leaf-collection fix, 3-operand min/max), so that each row compares one program."""
+    simulator's leaf-collection fix, 3-operand min/max), so that each row compares one program;
+    those records predate the L1 tag stage too (no l1_tag_busy), and say so."""
     m = _load("timing_measured.json")
     sim = _load("timing_simulated.json")
     for s_, g, k in G.configs():
@@ -129,12 +136,15 @@ def test_337_what_each_simulated_record_ran():
             r = sim[f"{base}@8"]
             assert f"{base}@132" not in sim and r["two_operand_minmax"] is False, base
             assert r["leaf_collection"].startswith("while-while"), base
+            assert "l1_tag_busy" not in r, base
             continue
         whole, share = sim[f"{base}@132"], sim[f"{base}@8"]
         assert whole["rays"] == m["configs"][base]["rays"] == m["scenes"][s_][f"rays{g}"], base
         # 8 SMs: the rays of the 64-ray blocks b with b mod 132 < 8
         assert share["rays"] == len(G.ray_subset(whole["rays"], 8, 132)), base
         assert whole["two_operand_minmax"] and share["two_operand_minmax"] and whole["validated"], base
+        # simulated with the Hopper L1 tag stage (one 128-B line per SM cycle): its busy share is recorded
+        assert whole["l1_tag_busy"] > 0 and share["l1_tag_busy"] > 0, base
         # the same programs on the whole card: a longer tail, so never faster where each ray sits in a
         # fixed block (measured: 2.2% slower or more); persistent kernels take rays from a global counter
         # in a different order across 132 SMs than across 8 (measured -25% to +3.3%)

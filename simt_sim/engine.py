@@ -82,9 +82,11 @@ def popcount32(x):
 # blocks: dispatch, residency, barriers
 # =====================================================================================================
 @unit
-def launch_block(sm, j, ctaid, cycle, icfg, warps, blocks, gctr, age_counter):
-    """Place block `ctaid` in block slot j of SM sm: its warps start at pc 0 with all threads."""
+def launch_block(sm, j, ctaid, cycle, icfg, warps, blocks, sch, gctr, age_counter):
+    """Place block `ctaid` in block slot j of SM sm: its warps start at pc 0 with all threads.
+    They are the youngest warps of their schedulers: appended to each one's age order."""
     W = icfg[K.IC_MAX_WARPS]
+    NS = icfg[K.IC_N_SCHED]
     BPS = icfg[K.IC_BLOCKS_PER_SM]
     WPB = icfg[K.IC_WARPS_PER_BLOCK]
     TPB = icfg[K.IC_THREADS_PER_BLOCK]
@@ -101,6 +103,9 @@ def launch_block(sm, j, ctaid, cycle, icfg, warps, blocks, gctr, age_counter):
     blocks.bar[bslot] = 0
     for k in range(WPB):
         g = sm * W + j * WPB + k
+        q = sm * NS + (j * WPB + k) % NS
+        sch.age_order[q, sch.age_count[q]] = (j * WPB + k) // NS
+        sch.age_count[q] += 1
         warps.state[g] = W_ACTIVE
         warps.block[g] = bslot
         warps.age[g] = age_counter + k
@@ -244,7 +249,22 @@ def select_warp(q, sm, s, cycle, sample, timing, prog, icfg, warps, sch, ms, scr
                     best = g
                     best_k = start_k - 1
                     any_active = True
-    if best < 0 and not sample and not sched_blocked and policy != POLICY_TWO_LEVEL:
+    if best < 0 and not sample and not sched_blocked and policy == POLICY_GTO:
+        # fast GTO selection: the greedy warp (above) was not eligible, so the oldest eligible warp
+        # issues; visiting the warps oldest first, the first eligible one is it (ages are unique)
+        age_order = sch.age_order
+        for i in range(sch.age_count[q]):
+            k = age_order[q, i]
+            g = sm * W + s + k * NS
+            if w_state[g] != W_ACTIVE or w_ready[g] > cycle:
+                continue
+            pc = st_pc[g, st_top[g] - 1]
+            if unit_free[sm, s, op_unit[pc]] >= cycle + 1:
+                continue
+            if timing and can_miss[pc] != 0 and mshr_full(ms, sch, sm, cycle):
+                continue
+            return g, k, True, closest, next_ev, 0
+    elif best < 0 and not sample and not sched_blocked and policy != POLICY_TWO_LEVEL:
         # fast selection: the full scan's order, eligibility tests and keys, without per-warp
         # state records (which only a sample or a visit that issues nothing needs). It finds the
         # same warp; if it finds none, the full scan below runs and records why.
@@ -953,6 +973,14 @@ def retire_warp(g, sm, q, cycle, icfg, warps, blocks, sch, ctrs, loop):
     """The warp has no lanes left: free its slot; when its block is done, launch the next block
     of the grid into the block slot."""
     warps.state[g] = W_FREE
+    k_free = (g - sm * icfg[K.IC_MAX_WARPS]) // icfg[K.IC_N_SCHED]  # its index within scheduler q
+    n_order = sch.age_count[q]
+    i = 0
+    while sch.age_order[q, i] != k_free:
+        i += 1
+    for i2 in range(i, n_order - 1):
+        sch.age_order[q, i2] = sch.age_order[q, i2 + 1]
+    sch.age_count[q] = n_order - 1
     ctrs.gctr[G_RESIDENT_WARP_CYCLES] += cycle + 1
     sch.sample_at[q] = min(sch.sample_at[q], cycle + 1)  # residency changed: resample
     sch.sm_live[sm] -= 1
@@ -966,7 +994,7 @@ def retire_warp(g, sm, q, cycle, icfg, warps, blocks, sch, ctrs, loop):
         blocks.state[bslot] = 0
         if loop[LS_NEXT_BLOCK] < icfg[K.IC_N_BLOCKS]:
             loop[LS_AGE] = launch_block(sm, bslot % icfg[K.IC_BLOCKS_PER_SM], loop[LS_NEXT_BLOCK], cycle + 1, icfg,
-                                        warps, blocks, ctrs.gctr, loop[LS_AGE])
+                                        warps, blocks, sch, ctrs.gctr, loop[LS_AGE])
             sch.sm_live[sm] += icfg[K.IC_WARPS_PER_BLOCK]
             loop[LS_NEXT_BLOCK] += 1
             wake_sm(sm, cycle, icfg[K.IC_N_SCHED], sch)
@@ -1017,7 +1045,8 @@ def simulate(prog, icfg, fcfg, warps, blocks, sch, ms, ctrs, scr):
         for j in range(BPS):
             for sm in range(n_sm):
                 if loop[LS_NEXT_BLOCK] < NB:
-                    loop[LS_AGE] = launch_block(sm, j, loop[LS_NEXT_BLOCK], 0, icfg, warps, blocks, gctr, loop[LS_AGE])
+                    loop[LS_AGE] = launch_block(sm, j, loop[LS_NEXT_BLOCK], 0, icfg, warps, blocks, sch, gctr,
+                                                loop[LS_AGE])
                     sch.sm_live[sm] += WPB
                     loop[LS_NEXT_BLOCK] += 1
     cycle = loop[LS_CYCLE]

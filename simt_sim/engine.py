@@ -194,6 +194,19 @@ def mshr_full(ms, sch, sm, cycle):
 
 
 @inline_unit
+def issuable_now(g, sm, s, cycle, timing, w_state, w_ready, st_pc, st_top, op_unit, can_miss, unit_free, ms, sch):
+    """Warp slot g may issue at `cycle`: active, its operands ready, its next instruction's unit
+    free and, for a load that can miss, an MSHR free (the fast selections' test; the full scan
+    makes the same tests one by one to record which one failed)."""
+    if w_state[g] != W_ACTIVE or w_ready[g] > cycle:
+        return False
+    pc = st_pc[g, st_top[g] - 1]
+    if unit_free[sm, s, op_unit[pc]] >= cycle + 1:
+        return False
+    return not (timing and can_miss[pc] != 0 and mshr_full(ms, sch, sm, cycle))
+
+
+@inline_unit
 def policy_key(policy, kk, k, last, age):
     """Priority of an eligible warp (lower issues first). LRR and the two-level scheduler's
     inner round robin: scan order kk from the warp after the last issued one; GTO: the last
@@ -256,44 +269,25 @@ def select_warp(q, sm, s, cycle, sample, timing, prog, icfg, warps, sch, ms, scr
         for i in range(sch.age_count[q]):
             k = age_order[q, i]
             g = sm * W + s + k * NS
-            if w_state[g] != W_ACTIVE or w_ready[g] > cycle:
-                continue
-            pc = st_pc[g, st_top[g] - 1]
-            if unit_free[sm, s, op_unit[pc]] >= cycle + 1:
-                continue
-            if timing and can_miss[pc] != 0 and mshr_full(ms, sch, sm, cycle):
-                continue
-            return g, k, True, closest, next_ev, 0
-    elif best < 0 and not sample and not sched_blocked and policy != POLICY_TWO_LEVEL:
-        # fast selection: the full scan's order, eligibility tests and keys, without per-warp
-        # state records (which only a sample or a visit that issues nothing needs). It finds the
-        # same warp; if it finds none, the full scan below runs and records why.
+            if issuable_now(g, sm, s, cycle, timing, w_state, w_ready, st_pc, st_top, op_unit, can_miss, unit_free,
+                            ms, sch):
+                return g, k, True, closest, next_ev, 0
+    elif best < 0 and not sample and not sched_blocked and policy == POLICY_LRR:
+        # fast LRR selection: the full scan's order and eligibility tests, without per-warp state
+        # records (which only a sample or a visit that issues nothing needs); the first eligible
+        # warp after the last issued one issues. If none is, the full scan below runs and records why.
         k = start_k - 1
         for kk in range(n_ws):
             k += 1
             if k >= n_ws:
                 k = 0
             g = sm * W + s + k * NS
-            state = w_state[g]
-            if state == W_FREE:
+            if w_state[g] == W_FREE:
                 continue
             any_active = True
-            if state != W_ACTIVE or w_ready[g] > cycle:
-                continue
-            pc = st_pc[g, st_top[g] - 1]
-            if unit_free[sm, s, op_unit[pc]] >= cycle + 1:
-                continue
-            if timing and can_miss[pc] != 0 and mshr_full(ms, sch, sm, cycle):
-                continue
-            key = policy_key(policy, kk, k, last, w_age[g])
-            if key < best_key:
-                best_key = key
-                best = g
-                best_k = k
-            if policy == POLICY_LRR:
-                break
-        if best >= 0:
-            return best, best_k, any_active, closest, next_ev, 0
+            if issuable_now(g, sm, s, cycle, timing, w_state, w_ready, st_pc, st_top, op_unit, can_miss, unit_free,
+                            ms, sch):
+                return g, k, True, closest, next_ev, 0
         any_active = False
         best_key = INF_CYCLE
     k = start_k - 1

@@ -192,3 +192,26 @@ def test_327_divergent_loads_measured_on_the_gpu():
     assert sim(4, 32, 32, "l2") / gpu(4, 32, 32, "l2") > 2.0
     # the committed simulation is what the simulator gives now (one warp, exact)
     assert LB.simulate_one("H200", 4, 8, 1, "l1") == sim(4, 8, 1) == 56.0
+
+
+def test_328_block_launch_analysis_and_simulator_side():
+    """experiments/block_launch_bench.py (written, not yet run on the device): its analysis on a
+    hand-made schedule, and the simulator side, which starts a block in the cycle after a slot
+    frees (no block-launch latency is modelled)."""
+    import sys
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
+    import numpy as np
+    import block_launch_bench as LB
+
+    # 2 SMs x 2 slots x 3 waves of 100-cycle blocks, each slot refilled 7 cycles after its block ends
+    starts = np.array([w * 107 for sm in range(2) for slot in range(2) for w in range(3)])
+    smid = np.array([sm for sm in range(2) for slot in range(2) for w in range(3)])
+    r = LB.analyse(starts, starts + 100, starts, starts + 100, smid, 2, 0.001)
+    assert (r["refill_gap_cycles_median"], r["first_wave_spread_cycles_median"], r["blocks_per_sm_min"]) == (7, 0, 6)
+    # the span of an SM: 2 x 107 + 100 = 314 cycles (ns here); the event's 1 us leaves 0.686 us of overhead
+    assert r["sm_span_cycles_max"] == 314 and r["launch_overhead_us"] == pytest.approx(0.686)
+    # simulated, 8 resident blocks per SM on 4 H100 SMs: the gap between one block's last clock read
+    # and the next block's first is its stores, exit and the new block's barrier, 46-67 cycles
+    s = LB.simulate_one("H100", 8, 2000)
+    assert s["resident_simulated"] == 8 and s["blocks_per_sm_min"] == s["blocks_per_sm_max"] == 8 * LB.WAVES
+    assert 40 <= s["refill_gap_cycles_median"] <= 70

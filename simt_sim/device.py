@@ -202,7 +202,7 @@ class Device:
         icfg[K.IC_CHECK_ALLOC] = int(self.check_allocations)
         icfg[K.IC_JITTER_CYCLES] = self.memory_jitter_cycles if (timing and self.memory_jitter_seed is not None) else 0
         icfg[K.IC_PAUSE_STEPS] = self.pause_visits
-        icfg[K.IC_TAG_LINE] = cfg.l1_tag_line_bytes
+        icfg[K.IC_TAG_SHIFT] = cfg.l1_tag_line_bytes.bit_length() - 1  # byte address -> L1 tag line (a power of two)
         # the memory hierarchy as data: which per-SM level each space's loads use, and each level's line
         front = {isa.SPACE_GLOBAL: S.LEVEL_L1 if cfg.l1_caches_global else -1,
                  isa.SPACE_LOCAL: S.LEVEL_L1 if cfg.l1_caches_local else -1,

@@ -505,6 +505,19 @@ def _add_distinct(buf, n, value):
 
 
 @inline_unit
+def _index_in_distinct(buf, n, value):
+    """Position of value in buf[:n], appending it if absent (first-touch order); returns
+    (position, new length)."""
+    k = 0
+    while k < n and buf[k] != value:
+        k += 1
+    if k == n:
+        buf[k] = value
+        n += 1
+    return k, n
+
+
+@inline_unit
 def coalesce(word_buf, n_words, seg, sector, line_bytes, seg_buf, sec_buf, line_buf):
     """The coalescer: the distinct `seg`-byte segments (transactions), 32-B sectors and
     L1-line-sized blocks (LSU passes) that the words touch, in first-touch order.
@@ -555,12 +568,10 @@ def _global_timing(space, is_load, is_store, n_words, sm, cycle, icfg, fcfg, ms,
     # tag_cycles each, after the requests before it; its lines reach the cache tag_spacing apart
     tag_cycles = fcfg[K.FC_TAG_CYCLES]
     t_start = np.float64(cycle)
-    tag_shift = 0
     n_tag = 0
     if tag_cycles > 0.0 and (is_load or is_store):
         t_start = max(t_start, ms.tag_free[sm])
         mem_fctr[MF_L1_TAG_WAIT] += t_start - cycle
-        tag_shift = log2_pow2(icfg[K.IC_TAG_LINE])
     if not (is_load or is_store):
         # global atomics: performed at L2, lanes on the same address serialize
         mem_ctr[MC_ATOMICS] += n_words
@@ -591,14 +602,8 @@ def _global_timing(space, is_load, is_store, n_words, sm, cycle, icfg, fcfg, ms,
     tag_buf = scr.line  # free here: coalesce's line list is only counted
     for i in range(n_seg):
         addr_seg = seg_buf[i] * seg
-        if tag_cycles > 0.0:
-            tag = addr_seg >> tag_shift
-            k = 0
-            while k < n_tag and tag_buf[k] != tag:
-                k += 1
-            if k == n_tag:
-                tag_buf[k] = tag
-                n_tag += 1
+        if tag_cycles > 0.0:  # the segment's tag line is the request's k-th distinct one
+            k, n_tag = _index_in_distinct(tag_buf, n_tag, addr_seg >> icfg[K.IC_TAG_SHIFT])
             t_issue = t_start + k * fcfg[K.FC_TAG_SPACING]
         else:
             t_issue = np.float64(cycle + i)  # the LSU handles one transaction per cycle

@@ -1,7 +1,8 @@
 """Where the engine's time goes: a sampling profile of the jitted cycle loop with Linux `perf`.
 
 perf samples numba's JIT code but cannot name it (anonymous memory, no perf map). This script
-runs the `simt-sim bench` workload (divergent loop, GTX590, timing mode) in a child process that
+runs the `simt-sim bench` workload (divergent loop, GTX590, timing mode; `--workload` picks one of the real-work
+benchmarks instead, `--functional` the functional-only mode) in a child process that
 reports the machine-code address of `engine.simulate` and of every engine and memory unit linked
 into it (`library.get_pointer_to_function`), attaches `perf record -e cpu-clock` to it while it
 runs the launches, and attributes every sample to the unit whose code holds it.
@@ -13,6 +14,7 @@ build, one function) the samples are binned by code address and the hottest stre
 as disassembly (`objdump`), to be read against the source.
 
     python -m experiments.profile_engine [--noinline] [--blocks 480] [--launches 4] [--out FILE]
+        [--workload bench|speculative_1|while_while] [--functional]
 
 Needs `perf` and `objdump` on PATH and permission to attach (perf_event_paranoid <= 1 or root).
 """
@@ -31,7 +33,7 @@ import time
 from pathlib import Path
 
 
-def _child(blocks: int, launches: int, info_path: str) -> None:
+def _child(blocks: int, launches: int, info_path: str, workload: str = "bench", timing: bool = True) -> None:
     """Compile, report code addresses, wait for perf, run the launches."""
     import ctypes
 
@@ -39,16 +41,41 @@ def _child(blocks: int, launches: int, info_path: str) -> None:
     import numpy as np
 
     from simt_sim import engine, memory
-    from simt_sim.bench import bench_kernel
     from simt_sim.config import preset
-    from simt_sim.device import Device
 
-    prog = bench_kernel(False)
-    dev = Device(preset("GTX590"), timing=True)
-    table = dev.upload(np.arange(1 << 16, dtype=np.uint32) * np.uint32(2654435761))
-    out = dev.malloc(4 * blocks * 256)
-    args = {"table": table, "out": out, "mask": (1 << 16) - 1}
-    dev.launch(prog, 1, 32, args)  # compile or load the cache
+    if workload == "bench":
+        from simt_sim.bench import bench_kernel
+        from simt_sim.device import Device
+
+        prog = bench_kernel(False)
+        dev = Device(preset("GTX590"), timing=timing)
+        table = dev.upload(np.arange(1 << 16, dtype=np.uint32) * np.uint32(2654435761))
+        out = dev.malloc(4 * blocks * 256)
+        args = {"table": table, "out": out, "mask": (1 << 16) - 1}
+        dev.launch(prog, 1, 32, args)  # compile or load the cache
+
+        def run_once():
+            return dev.launch(prog, blocks, 256, args)
+    else:  # one of bench_engine's real-work cases, by kernel name
+        from experiments.bench_engine import WORKLOADS
+        from simt_sim.device import Device
+        from traversal_programs import depth_first as DF
+        from traversal_programs.scenes import shared_scene_path
+        from traversal_programs.study import prepare
+
+        spec = next((w for w in WORKLOADS if w[1] == workload), None)
+        if spec is None:
+            raise SystemExit(f"unknown workload {workload!r}: bench or one of {[w[1] for w in WORKLOADS]}")
+        _, kernel, scene, gpu, generation, size = spec
+        if scene != "default" and shared_scene_path(scene) is None:
+            scene = "default"
+        work = prepare(scene, size[0], size[1], 1, 1)
+        gen = work.rays(0, generation)
+        prog = DF.build_kernel(kernel)
+        DF.trace(Device(preset(gpu), timing=timing), kernel, work.bvh, gen.rays[:64], program=prog)
+
+        def run_once():
+            return DF.trace(Device(preset(gpu), timing=timing), kernel, work.bvh, gen.rays, program=prog).stats
     cres = next(iter(engine.simulate.overloads.values()))
     lib = cres.library
     syms = []
@@ -69,13 +96,15 @@ def _child(blocks: int, launches: int, info_path: str) -> None:
     while not Path(info_path + ".go").exists():
         time.sleep(0.05)
     c0 = time.process_time()
+    insts = 0
     for _ in range(launches):
-        st = dev.launch(prog, blocks, 256, args)
+        insts += run_once().total("warp_insts")
     cpu = time.process_time() - c0
-    Path(info_path + ".done").write_text(json.dumps({"cpu_s": cpu, "warp_insts": launches * st.total("warp_insts")}))
+    Path(info_path + ".done").write_text(json.dumps({"cpu_s": cpu, "warp_insts": insts}))
 
 
-def profile(noinline: bool = False, blocks: int = 480, launches: int = 4) -> dict:
+def profile(noinline: bool = False, blocks: int = 480, launches: int = 4, workload: str = "bench",
+            timing: bool = True) -> dict:
     for tool in ("perf", "objdump"):
         if shutil.which(tool) is None:
             raise RuntimeError(f"profile_engine needs `{tool}` on PATH")
@@ -86,7 +115,8 @@ def profile(noinline: bool = False, blocks: int = 480, launches: int = 4) -> dic
         env["SIMT_SIM_NOINLINE"] = "1"
         env["NUMBA_CACHE_DIR"] = str(work / "numba-cache")  # never mix with the inlined build's cache
     child = subprocess.Popen([sys.executable, "-m", "experiments.profile_engine", "--child", info,
-                              "--blocks", str(blocks), "--launches", str(launches)], env=env,
+                              "--blocks", str(blocks), "--launches", str(launches), "--workload", workload]
+                             + ([] if timing else ["--functional"]), env=env,
                              cwd=Path(__file__).resolve().parents[1])
     while not Path(info).exists():
         if child.poll() is not None:
@@ -127,7 +157,9 @@ def profile(noinline: bool = False, blocks: int = 480, launches: int = 4) -> dic
            "warp_insts_per_cpu_s": done["warp_insts"] / done["cpu_s"],
            "by_unit": {k: v / n for k, v in by_unit.most_common()},
            "outside": {k: v / n for k, v in outside.most_common(12)},  # perf's symbol and object
-           "command": "python -m experiments.profile_engine" + (" --noinline" if noinline else "")}
+           "workload": workload, "mode": "timing" if timing else "functional",
+           "command": "python -m experiments.profile_engine" + (" --noinline" if noinline else "")
+           + f" --workload {workload}" + ("" if timing else " --functional")}
     if not noinline:
         res["hot_stretches"] = _hot_stretches(work / "info.json.bin", entry, ips)
     shutil.rmtree(work, ignore_errors=True)
@@ -172,13 +204,16 @@ def main(argv=None) -> int:
     ap.add_argument("--noinline", action="store_true", help="units as separate functions (named samples)")
     ap.add_argument("--blocks", type=int, default=480)
     ap.add_argument("--launches", type=int, default=4)
+    ap.add_argument("--workload", default="bench",
+                    help="bench (the synthetic kernel) or a real-work kernel of bench_engine: speculative_1, while_while")
+    ap.add_argument("--functional", action="store_true", help="functional-only mode instead of timing")
     ap.add_argument("--out", help="write the profile as JSON here")
     ap.add_argument("--child", help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.child:
-        _child(a.blocks, a.launches, a.child)
+        _child(a.blocks, a.launches, a.child, a.workload, not a.functional)
         return 0
-    res = profile(a.noinline, a.blocks, a.launches)
+    res = profile(a.noinline, a.blocks, a.launches, a.workload, not a.functional)
     print(f"{res['build']} build: {res['samples']} samples, {res['warp_insts_per_cpu_s'] / 1e6:.2f} M warp "
           f"instructions per CPU second")
     for unit, share in res["by_unit"].items():

@@ -8,6 +8,7 @@ across launches (as on hardware); L1 and read-only caches are invalidated at eac
 """
 from __future__ import annotations
 
+import sys
 import time
 import warnings
 
@@ -247,13 +248,22 @@ class Device:
                       program.op_kind, program.can_miss, program.pc_region, params)
         regs_u = np.zeros((n_slots, program.n_regs, 32), np.uint32)
         D = cfg.simt_stack_depth
+        # Layout for the cache: an issue touches one warp's scalars, its top stack entry and the
+        # scoreboard of its operands; in a full H100 (8448 warp slots, tens of MB of state) each of
+        # those is a cache miss, so the fields an issue reads together share cache lines. The
+        # scalar fields are the columns of one (n_slots, 8) array (one 64-B line per warp), a stack
+        # entry's pc / reconvergence pc / mask are one 24-B record, and each register's and
+        # predicate's ready time sits beside the others of its warp.
+        scal = np.zeros((n_slots, 8), np.int64)
+        stack = np.zeros((n_slots, D, 3), np.int64)
+        # (n_slots, D, 6): [..., 4] is the low word of field 2 on a little-endian host
+        assert sys.byteorder == "little", "the packed SIMT stack assumes a little-endian host"
+        stack_u32 = stack.view(np.uint32)
         warps = S.Warps(regs_u, regs_u.view(np.float32), np.zeros((n_slots, program.n_preds), np.uint32),
                         np.zeros((n_slots, program.n_regs), np.int64), np.zeros((n_slots, program.n_regs), np.uint8),
-                        np.zeros((n_slots, program.n_preds), np.int64), np.zeros((n_slots, D), np.int64),
-                        np.zeros((n_slots, D), np.int64), np.zeros((n_slots, D), np.uint32),
-                        np.zeros(n_slots, np.int64), np.zeros(n_slots, np.int64), np.zeros(n_slots, np.int64),
-                        np.zeros(n_slots, np.int64), np.zeros(n_slots, np.int64), np.zeros(n_slots, np.int64),
-                        np.zeros(n_slots, np.int64))
+                        np.zeros((n_slots, program.n_preds), np.int64), stack[:, :, 0],
+                        stack[:, :, 1], stack_u32[:, :, 4],
+                        scal[:, 0], scal[:, 1], scal[:, 2], scal[:, 3], scal[:, 4], scal[:, 5], scal[:, 6])
         n_bslots = n_sm * bps
         blocks = S.Blocks(*(np.zeros(n_bslots, np.int64) for _ in range(4)))
         n_q = n_sm * NS
@@ -261,8 +271,8 @@ class Device:
                        np.zeros((n_sm, NS, 4), np.float64), np.zeros((n_q, n_regions, E.N_WARP_STATES), np.int64),
                        np.zeros(n_q, np.int64), np.zeros(n_q, np.int64), np.zeros(n_q, np.int64),
                        np.full(n_q, -1, np.int64), np.zeros(n_q, np.int64), np.zeros((n_sm, NS), np.int64),
-                       np.zeros(n_sm, np.int64), np.zeros(n_sm, np.int64), np.full(n_sm, -1, np.int64),
-                       np.zeros(n_sm, np.int64), np.zeros((n_q, max(1, W // NS)), np.int64), np.zeros(n_q, np.int64))
+                       np.zeros(n_sm, np.int64), np.zeros(n_sm, np.int64),
+                       np.zeros((n_q, max(1, W // NS)), np.int64), np.zeros(n_q, np.int64))
         if timing:
             l1 = S.new_cache(n_sm, cfg.l1_bytes // (cfg.l1_line * cfg.l1_ways), cfg.l1_ways)
             ro = l1 if cfg.ro_via_l1 else S.new_cache(n_sm, cfg.ro_bytes // (cfg.ro_line * cfg.ro_ways), cfg.ro_ways)

@@ -32,7 +32,7 @@ from .jit import inline_unit, unit
 from . import knobs as K
 from .knobs import *  # noqa: F401,F403  (IC_*/FC_* are part of the engine's interface)
 from .knobs import POLICY_GTO, POLICY_LRR, POLICY_TWO_LEVEL
-from .memory import _set_error, memory_op, mshr_free_count, mshr_next_free
+from .memory import _set_error, memory_op, mshr_all_busy, mshr_next_free
 from .state import (LF_LAST_COMPLETION, LS_AGE, LS_BLOCKS_DONE, LS_CYCLE, LS_DONE, LS_LAST_ISSUE, LS_NEXT_BLOCK,
                     LS_STAMP, LS_STARTED)
 
@@ -186,11 +186,8 @@ def wake_sm(sm, cycle, NS, sch):
 # =====================================================================================================
 @inline_unit
 def mshr_full(ms, sch, sm, cycle):
-    """No MSHR of the SM is free at `cycle` (cached per SM and cycle; memory_op invalidates)."""
-    if sch.mshr_seen_cycle[sm] != cycle:
-        sch.mshr_seen_cycle[sm] = cycle
-        sch.mshr_seen_free[sm] = mshr_free_count(ms.mshr, sm, cycle)
-    return sch.mshr_seen_free[sm] == 0
+    """No MSHR of the SM is free at `cycle`."""
+    return mshr_all_busy(ms.mshr, sm, cycle)
 
 
 @inline_unit
@@ -878,7 +875,6 @@ def issue_instruction(g, sm, s, q, cycle, n_issue_this, sample, timing, stamp, p
         mod = code[pc, isa.F_MOD]
         memory_op(op, mod, d, code[pc, isa.F_A], code[pc, isa.F_B], code[pc, isa.F_C], code[pc, isa.F_IMM], g, sm,
                   emask, cycle, icfg, fcfg, ms, warps, scr, ctrs, stamp)
-        sch.mshr_seen_cycle[sm] = -1  # MSHRs may have been taken
         if err[0] != E_OK:
             err[1] = pc
             return next_pc, issue_lat, kind, False

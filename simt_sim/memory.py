@@ -150,35 +150,49 @@ def l2_request(ms, addr, nbytes, is_write, fetch, t_arrive, stamp, icfg, fcfg, m
 
 
 # ---- MSHRs -----------------------------------------------------------------------------------------
+# Each SM's MSHRs are the free-at times of its entries, kept as a binary min-heap in mshr[sm, :]: a
+# miss takes the entry that frees first (the root) and puts it back with its new free time (a
+# sift-down), log2(n) steps instead of a scan of every entry (an H100 SM has 1024). Only the
+# multiset of free times is observable (the earliest, and whether it has passed), so the heap
+# gives the same timing as a scan for the minimum.
 @inline_unit
 def mshr_acquire(mshr, sm, now, mem_ctr, mem_fctr):
-    """Take the MSHR that frees first; returns (slot, start time of the miss)."""
-    best = 0
-    for i in range(mshr.shape[1]):
-        if mshr[sm, i] < mshr[sm, best]:
-            best = i
-    start = max(now, mshr[sm, best])
+    """The start time of a miss at `now`: when the MSHR that frees first is free. The caller
+    gives that entry its new free time with mshr_release_at."""
+    start = max(now, mshr[sm, 0])
     if start > now:
         mem_ctr[MC_MSHR_STALL_EVENTS] += 1
         mem_fctr[MF_MSHR_WAIT] += start - now
-    return best, start
+    return start
 
 
 @inline_unit
-def mshr_free_count(mshr, sm, now):
-    n = 0
-    for i in range(mshr.shape[1]):
-        if mshr[sm, i] <= now:
-            n += 1
-    return n
+def mshr_release_at(mshr, sm, t):
+    """The entry that frees first (the heap's root) is taken until t: replace it, sift down."""
+    n = mshr.shape[1]
+    i = 0
+    while True:
+        c = 2 * i + 1
+        if c >= n:
+            break
+        if c + 1 < n and mshr[sm, c + 1] < mshr[sm, c]:
+            c += 1
+        if mshr[sm, c] >= t:
+            break
+        mshr[sm, i] = mshr[sm, c]
+        i = c
+    mshr[sm, i] = t
+
+
+@inline_unit
+def mshr_all_busy(mshr, sm, now):
+    """No MSHR of the SM is free at `now`."""
+    return mshr[sm, 0] > now
 
 
 @inline_unit
 def mshr_next_free(mshr, sm):
-    t = mshr[sm, 0]
-    for i in range(mshr.shape[1]):
-        t = min(t, mshr[sm, i])
-    return t
+    return mshr[sm, 0]
 
 
 # ---- per-SM levels (L1, read-only) ----------------------------------------------------------------
@@ -201,9 +215,9 @@ def front_load_line(ms, level, sm, line_addr, line_bytes, now, hit_lat, stamp, i
             mem_ctr[MC_MSHR_MERGES] += 1
         return max(now + hit_lat, ready[sm, s, w])
     mem_ctr[c_miss] += 1
-    slot, start = mshr_acquire(ms.mshr, sm, now, mem_ctr, mem_fctr)
+    start = mshr_acquire(ms.mshr, sm, now, mem_ctr, mem_fctr)
     t = l2_request(ms, line * line_bytes, line_bytes, False, True, start, stamp, icfg, fcfg, mem_ctr, mem_fctr, 0.0)
-    ms.mshr[sm, slot] = t
+    mshr_release_at(ms.mshr, sm, t)
     w = cache_victim(c, sm, s)
     if c.tag[sm, s, w] >= 0 and c.dirty[sm, s, w]:
         mem_ctr[MC_L1_WRITEBACK] += 1
@@ -613,9 +627,9 @@ def _global_timing(space, is_load, is_store, n_words, sm, cycle, icfg, fcfg, ms,
                 t = front_load_line(ms, level, sm, addr_seg, seg, t_issue, fcfg[K.FC_LEVEL_HIT + level], stamp,
                                     icfg, fcfg, mem_ctr, mem_fctr, 3 * level, 3 * level + 1, 3 * level + 2)
             else:
-                slot, start = mshr_acquire(ms.mshr, sm, t_issue, mem_ctr, mem_fctr)
+                start = mshr_acquire(ms.mshr, sm, t_issue, mem_ctr, mem_fctr)
                 t = l2_request(ms, addr_seg, seg, False, True, start, stamp, icfg, fcfg, mem_ctr, mem_fctr, 0.0)
-                ms.mshr[sm, slot] = t
+                mshr_release_at(ms.mshr, sm, t)
         elif level >= 0:  # local stores
             t = front_store_line(ms, level, sm, addr_seg, seg, t_issue, fcfg[K.FC_LEVEL_HIT + level], stamp, icfg,
                                  fcfg, mem_ctr, mem_fctr)

@@ -30,7 +30,7 @@ Warps = namedtuple("Warps", "regs_u regs_f preds reg_ready reg_mem pred_ready st
                             "state block age ready wait inner")
 Blocks = namedtuple("Blocks", "state ctaid live bar")
 Scheds = namedtuple("Scheds", "busy last unit_free vec since next sample_at wait_reason wait_since inner_count "
-                              "sm_next sm_live mshr_seen_cycle mshr_seen_free age_order age_count")
+                              "sm_next sm_live age_order age_count")
 Cache = namedtuple("Cache", "tag lru ready dirty")
 MemSys = namedtuple("MemSys", "mem_u shared_u caches l2_bank_free dram_free mshr tag_free alloc_start alloc_end rng")
 Counters = namedtuple("Counters", "ctr hist stall sched_stall mem_ctr mem_fctr gctr warp_ctr pc_ctr err loop loop_f")

@@ -101,6 +101,8 @@ def _child(blocks: int, launches: int, info_path: str, workload: str = "bench", 
         insts += run_once().total("warp_insts")
     cpu = time.process_time() - c0
     Path(info_path + ".done").write_text(json.dumps({"cpu_s": cpu, "warp_insts": insts}))
+    while not Path(info_path + ".end").exists():  # stay alive until perf has stopped: the interpreter's
+        time.sleep(0.05)                             # teardown (a full gc) is not the engine's time
 
 
 def profile(noinline: bool = False, blocks: int = 480, launches: int = 4, workload: str = "bench",
@@ -128,9 +130,14 @@ def profile(noinline: bool = False, blocks: int = 480, launches: int = 4, worklo
                             "-o", str(data)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     time.sleep(1.0)
     Path(info + ".go").write_text("")
-    child.wait()
+    while not Path(info + ".done").exists():
+        if child.poll() is not None:
+            raise RuntimeError(f"the profiled process exited with {child.returncode} before finishing")
+        time.sleep(0.05)
     rec.send_signal(2)
     _, err = rec.communicate(timeout=60)
+    Path(info + ".end").write_text("")
+    child.wait()
     if not data.exists():
         raise RuntimeError(f"perf record wrote nothing: {err.decode(errors='replace')[-500:]}")
     done = json.loads(Path(info + ".done").read_text())

@@ -1,7 +1,7 @@
 """simt-sim: a cycle-level SIMT GPU simulator (numba) for GPU ray-traversal programs.
 
 On import, a guard keeps numba's on-disk cache of the engine honest: numba keys a cached
-function on its own source file only, so a cycle loop cached before an edit of memory.py, isa.py,
+function on its own source file only, so a cycle loop cached before an edit of memory.py, bits.py, isa.py,
 knobs.py, state.py or jit.py would keep the old code inlined into it. The guard hashes those
 sources and drops the package's cached machine code when the hash changes.
 
@@ -16,7 +16,7 @@ import hashlib
 import os
 from pathlib import Path
 
-_ENGINE_SOURCES = ("engine.py", "memory.py", "state.py", "knobs.py", "isa.py", "jit.py")
+_ENGINE_SOURCES = ("engine.py", "memory.py", "bits.py", "state.py", "knobs.py", "isa.py", "jit.py")
 
 
 def _guard_numba_cache() -> None:

@@ -28,6 +28,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import isa
+from .bits import popcount32
 from .jit import inline_unit, unit
 from . import knobs as K
 from .knobs import *  # noqa: F401,F403  (IC_*/FC_* are part of the engine's interface)
@@ -67,15 +68,6 @@ FULL = np.uint32(0xFFFFFFFF)
 # which blocked warp explains an idle scheduler: replays, then unit, MSHR, scoreboard, memory, barrier
 # (indexed by WS_*; lower = closer to issuing)
 STATE_PRIORITY = (9, 9, 3, 4, 5, 1, 2, 0, 9)
-
-
-@inline_unit
-def popcount32(x):
-    v = np.int64(x) & 0xFFFFFFFF
-    v = v - ((v >> 1) & 0x55555555)
-    v = (v & 0x33333333) + ((v >> 2) & 0x33333333)
-    v = (v + (v >> 4)) & 0x0F0F0F0F
-    return ((v * 0x01010101) & 0xFFFFFFFF) >> 24
 
 
 # =====================================================================================================
@@ -348,31 +340,31 @@ def execute_predicate(op, d, a, b, cmp, b_imm, immu, immf, imm, g, mask, warps):
     preds = warps.preds
     res = np.uint32(0)
     if op == isa.OP_ISETP or op == isa.OP_USETP or op == isa.OP_FSETP:
+        # every lane is compared (branch-free: divergent masks cost no mispredictions); the
+        # inactive lanes' bits are dropped by the masked write below
         for lane in range(32):
-            if (mask >> np.uint32(lane)) & np.uint32(1):
-                if op == isa.OP_FSETP:
-                    x = np.float64(regs_f[g, a, lane])
-                    y = np.float64(immf) if b_imm else np.float64(regs_f[g, b, lane])
-                elif op == isa.OP_ISETP:
-                    x = np.float64(np.int32(regs_u[g, a, lane]))
-                    y = np.float64(np.int32(immu)) if b_imm else np.float64(np.int32(regs_u[g, b, lane]))
-                else:
-                    x = np.float64(regs_u[g, a, lane])
-                    y = np.float64(immu) if b_imm else np.float64(regs_u[g, b, lane])
-                if cmp == isa.CMP_EQ:
-                    t = x == y
-                elif cmp == isa.CMP_NE:
-                    t = x != y
-                elif cmp == isa.CMP_LT:
-                    t = x < y
-                elif cmp == isa.CMP_LE:
-                    t = x <= y
-                elif cmp == isa.CMP_GT:
-                    t = x > y
-                else:
-                    t = x >= y
-                if t:
-                    res |= np.uint32(1) << np.uint32(lane)
+            if op == isa.OP_FSETP:
+                x = np.float64(regs_f[g, a, lane])
+                y = np.float64(immf) if b_imm else np.float64(regs_f[g, b, lane])
+            elif op == isa.OP_ISETP:
+                x = np.float64(np.int32(regs_u[g, a, lane]))
+                y = np.float64(np.int32(immu)) if b_imm else np.float64(np.int32(regs_u[g, b, lane]))
+            else:
+                x = np.float64(regs_u[g, a, lane])
+                y = np.float64(immu) if b_imm else np.float64(regs_u[g, b, lane])
+            if cmp == isa.CMP_EQ:
+                t = x == y
+            elif cmp == isa.CMP_NE:
+                t = x != y
+            elif cmp == isa.CMP_LT:
+                t = x < y
+            elif cmp == isa.CMP_LE:
+                t = x <= y
+            elif cmp == isa.CMP_GT:
+                t = x > y
+            else:
+                t = x >= y
+            res |= np.uint32(t) << np.uint32(lane)
     elif op == isa.OP_PAND:
         res = preds[g, a] & preds[g, b]
     elif op == isa.OP_POR:
@@ -637,10 +629,10 @@ def execute_alu(op, d, a, b, c, b_imm, immu, immf, g, mask, warps, scr):
     if mask == FULL:
         for lane in range(32):
             regs_u[g, d, lane] = lu[3, lane]
-    else:
+    else:  # a blend, not a branch per lane (divergent masks would mispredict)
         for lane in range(32):
-            if (mask >> np.uint32(lane)) & np.uint32(1):
-                regs_u[g, d, lane] = lu[3, lane]
+            keep = np.uint32(0) - ((mask >> np.uint32(lane)) & np.uint32(1))  # all ones on active lanes
+            regs_u[g, d, lane] = np.uint32((lu[3, lane] & keep) | (regs_u[g, d, lane] & ~keep))
     return True
 
 

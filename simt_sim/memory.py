@@ -20,6 +20,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import isa
+from .bits import popcount32
 from .jit import inline_unit, unit
 from . import knobs as K
 from .state import LEVEL_L2, Cache, new_cache  # noqa: F401  (new_cache re-exported for tests/device)
@@ -41,11 +42,14 @@ assert all(LEVEL_COUNTERS[k] == (3 * k, 3 * k + 1, 3 * k + 2) for k in range(2))
 # ---- one cache level -------------------------------------------------------------------------
 @inline_unit
 def cache_find(c, inst, s, line):
+    """The way of set s holding `line`, or -1. Every way is compared (no early exit: the hit way
+    is random, so an exiting loop mispredicts; this is a min-reduction over the ways)."""
     tag = c.tag
-    for w in range(tag.shape[2]):
-        if tag[inst, s, w] == line:
-            return w
-    return -1
+    n_ways = tag.shape[2]
+    k = n_ways
+    for w in range(n_ways):
+        k = min(k, w if tag[inst, s, w] == line else n_ways)
+    return k if k < n_ways else -1
 
 
 @inline_unit
@@ -341,9 +345,13 @@ def memory_op(op, mod, d, a, b, c, imm, g, sm, mask, cycle, icfg, fcfg, ms, warp
     n_words = 0
     cur_start = np.int64(0)  # the allocation the last checked word was in (most words share one)
     cur_end = np.int64(0)
-    for lane in range(32):
-        if ((mask >> np.uint32(lane)) & np.uint32(1)) == 0:
-            continue
+    # the active lanes in ascending order, one set bit at a time (a branch per lane on the mask
+    # would mispredict on divergent warps)
+    rest = np.int64(mask) & 0xFFFFFFFF
+    while rest != 0:
+        low = rest & -rest
+        lane = popcount32(low - 1)
+        rest ^= low
         addr = np.int64(regs_u[g, a, lane]) + off
         if addr & (nbytes - 1) != 0:  # nbytes is 4, 8 or 16
             _set_error(err, E_MISALIGNED, 0, g, lane, addr, cycle, bslot, nbytes)
@@ -511,9 +519,11 @@ def _add_distinct(buf, n, value):
     last entry is tested first: consecutive lanes usually share a segment."""
     if n > 0 and buf[n - 1] == value:
         return n
-    for j in range(n - 1):
-        if buf[j] == value:
-            return n
+    hit = 0
+    for j in range(n - 1):  # no early exit: the loop is a vectorized or-reduction, no mispredicted exit
+        hit |= np.int64(buf[j] == value)
+    if hit != 0:
+        return n
     buf[n] = value
     return n + 1
 
@@ -522,9 +532,9 @@ def _add_distinct(buf, n, value):
 def _index_in_distinct(buf, n, value):
     """Position of value in buf[:n], appending it if absent (first-touch order); returns
     (position, new length)."""
-    k = 0
-    while k < n and buf[k] != value:
-        k += 1
+    k = n
+    for j in range(n):  # the first match, as a min-reduction without an early exit (vectorizes)
+        k = min(k, j if buf[j] == value else n)
     if k == n:
         buf[k] = value
         n += 1

@@ -110,3 +110,28 @@ def test_267_memory_jitter_is_seeded_and_moves_timing_only():
     assert a[1:] == c[1:]               # ... same architectural results
     with pytest.raises(ValueError, match="memory_jitter_seed"):
         Device(GTX590, memory_jitter_seed=-1)
+
+
+def test_268_the_numba_cache_guard_hashes_every_module_the_jitted_engine_imports():
+    # numba keys a cached function on its own file only: every package module that engine.py
+    # and the modules it inlines import must be hashed by the guard in simt_sim/__init__.py,
+    # or an edit there would leave stale machine code in the cache
+    import re
+    from pathlib import Path
+
+    import simt_sim
+
+    here = Path(simt_sim.__file__).parent
+    hashed = set(simt_sim._ENGINE_SOURCES)
+    todo, seen = ["engine.py"], set()
+    while todo:
+        f = todo.pop()
+        if f in seen:
+            continue
+        seen.add(f)
+        for mod in re.findall(r"^from \.(\w+) import", (here / f).read_text(), re.M):
+            todo.append(mod + ".py")
+        for mod in re.findall(r"^from \. import ([\w, ]+)", (here / f).read_text(), re.M):
+            todo.extend(m.strip().split(" as ")[0] + ".py" for m in mod.split(","))
+    assert seen - hashed == set()
+    assert {"engine.py", "memory.py", "bits.py", "isa.py", "knobs.py", "state.py", "jit.py"} <= seen

@@ -29,7 +29,7 @@ import numpy as np
 
 from . import isa
 from .bits import popcount32
-from .jit import inline_unit, unit
+from .jit import inline_unit, prefetch_row, unit
 from . import knobs as K
 from .knobs import *  # noqa: F401,F403  (IC_*/FC_* are part of the engine's interface)
 from .knobs import POLICY_GTO, POLICY_LRR, POLICY_TWO_LEVEL
@@ -1104,6 +1104,13 @@ def simulate(prog, icfg, fcfg, warps, blocks, sch, ms, ctrs, scr):
                         _set_error(err, E_PC_RANGE, npc, g, -1, 0, cycle, warps.block[g], n_code)
                         break
                     t_dep, wait_mem = scoreboard_ready(g, npc, prog, warps)
+                    # the registers of the warp's next instruction: by the time it issues, the
+                    # other schedulers' visits have evicted them from the host's caches
+                    for k2 in range(prog.dep_regs.shape[1]):
+                        r = prog.dep_regs[npc, k2]
+                        if r < 0:
+                            break
+                        prefetch_row(warps.regs_u, g, r)
                     earliest = cycle + np.int64(issue_lat)
                     if earliest > t_dep:
                         wait_mem = 0

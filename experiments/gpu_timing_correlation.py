@@ -65,7 +65,7 @@ TWO_OPERAND_MINMAX = True
 # the committed measurement of batch tracing ran gpu_kernels.cu's earlier leaf collection, the while-while
 # loop batch.py had before its fix (append in the step that reaches a leaf); the port now has batch.py's
 # loop, but until it is measured again batch tracing is not re-simulated (set True with a new measurement)
-BATCH_PORT_CURRENT = False
+BATCH_PORT_CURRENT = True
 TIMED_LAUNCHES = 9
 BATCH_REPEATS = 3
 
@@ -929,6 +929,11 @@ def compare(measured: dict, ncu: dict, simulated: dict, n_sm=COMPARED_SMS) -> di
         if m is None or sim is None:
             continue
         n = ncu_derived(ncu[kk]) if kk in ncu else {}
+        if n.get("ncu_ms", 0) > 0 and m.get("kernel_ms"):
+            # the same rays over ncu's kernel duration (gpu__time_duration, summed over the launches):
+            # without the launch overhead that the CUDA events around each launch include
+            n["mrays_per_s_kernel_time"] = m["mrays_per_s"] * m["kernel_ms"] / n["ncu_ms"]
+            n["event_minus_kernel_us_per_launch"] = (m["kernel_ms"] - n["ncu_ms"]) * 1e3 / ncu[kk].get("launches", 1)
         sim_dram_gbps = sim["dram_bytes"] * (sim.get("full_sms", 132) / sim["n_sm"]) / sim["time_s"] / 1e9
         rows.append({"config": kk, "scene": s, "generation": g, "kernel": k, "sim_n_sm": sim["n_sm"],
                      "measured": {"mrays_per_s": m["mrays_per_s"], "step_efficiency": m["count_run"]["step_efficiency"],
@@ -943,6 +948,8 @@ def compare(measured: dict, ncu: dict, simulated: dict, n_sm=COMPARED_SMS) -> di
     for r in rows:
         m, sm = r["measured"], r["simulated"]
         r["speed_error"] = sm["mrays_per_s"] / m["mrays_per_s"] - 1
+        if m.get("mrays_per_s_kernel_time"):
+            r["speed_error_kernel_time"] = sm["mrays_per_s"] / m["mrays_per_s_kernel_time"] - 1
         if m.get("warp_insts"):
             # the simulator's speed had it executed the GPU's SASS instruction count at its own rate:
             # separates the timing model from the programs' instruction counts (builder vs nvcc)
@@ -982,6 +989,13 @@ def compare(measured: dict, ncu: dict, simulated: dict, n_sm=COMPARED_SMS) -> di
         lim = [r for r in rows if "limiter_measured" in r]
         summary["limiter_agree"] = sum(r["limiter_measured"] == r["limiter_simulated"] for r in lim)
         summary["limiter_compared"] = len(lim)
+        kt = [r["speed_error_kernel_time"] for r in rows if "speed_error_kernel_time" in r]
+        summary["within_15pct_kernel_time"] = sum(abs(e) <= 0.15 for e in kt)
+        summary["kernel_time_compared"] = len(kt)
+        if kt:
+            summary["median_speed_error_kernel_time"] = float(np.median(kt))
+            summary["median_event_overhead_us_per_launch"] = float(np.median(
+                [r["measured"]["event_minus_kernel_us_per_launch"] for r in rows if "speed_error_kernel_time" in r]))
         per_inst = [r["speed_error_per_instruction"] for r in rows if "speed_error_per_instruction" in r]
         summary["within_15pct_per_instruction"] = sum(abs(e) <= 0.15 for e in per_inst)
         summary["per_instruction_compared"] = len(per_inst)
@@ -1054,6 +1068,9 @@ def report_markdown(measured: dict, ncu: dict, simulated: dict, n_sm=COMPARED_SM
            f"| warp execution efficiency within 3 points | {s['wee_within_3pts']} of {s['wee_compared']} |",
            f"| global-load sectors per request within 15% | {s['spr_within_15pct']} of {s['spr_compared']} |",
            f"| limiter verdict (ncu SM vs memory throughput) agrees | {s['limiter_agree']} of {s['limiter_compared']} |",
+           f"| (speed against ncu's kernel duration, without the launch overhead in the event timing) within 15% | "
+           f"{s['within_15pct_kernel_time']} of {s['kernel_time_compared']} (median {s['median_speed_error_kernel_time']:+.0%}; "
+           f"the events add {s['median_event_overhead_us_per_launch']:.1f} us per launch, median) |",
            f"| (speed at the GPU's SASS instruction count) within 15% | {s['within_15pct_per_instruction']} of "
            f"{s['per_instruction_compared']} (median {per_inst:+.0%}; the GPU executes {ratio:.2f}x the "
            "simulated warp instructions, median) |", "",

@@ -21,12 +21,13 @@ import preset_bandwidth as PB  # noqa: E402
 
 
 # the committed comparison (docs/hardware_correlation.md; depth-first kernels on the whole card with the
-# Hopper L1 tag stage, batch tracing on 8 SMs from the older simulation): 21 of 84 configurations within
-# 15% (was 0 before the tag stage), the fastest kernel agrees on Sibenik's primary rays and Conference's
-# second generation, 41 / 50 / 49 of 66 within the K, sectors-per-request and limiter targets (limiter
-# was 39), 27 of 66 within 15% at the GPU's instruction count
-EXPECTED = {"within_15pct": 21, "same_fastest": 2, "wee_spr_limiter": (41, 50, 49), "pearson": 0.9045,
-            "per_instruction_within_15pct": 27}
+# Hopper L1 tag stage, batch tracing on 8 SMs with the port's current leaf collection, measured again on
+# 2026-12-21): 21 of 84 configurations within 15% (was 0 before the tag stage), the fastest kernel agrees on
+# Sibenik's primary rays and Conference's second generation, 36 / 50 / 53 of 66 within the K,
+# sectors-per-request and limiter targets, 28 of 66 within 15% at the GPU's instruction count, 27 of 66
+# against ncu's kernel duration (the CUDA events add the launch overhead: 11.4 us per launch, median)
+EXPECTED = {"within_15pct": 21, "same_fastest": 2, "wee_spr_limiter": (36, 50, 53), "pearson": 0.9276,
+            "per_instruction_within_15pct": 28, "kernel_time_within_15pct": 27}
 
 
 def _load(name):
@@ -102,6 +103,13 @@ def test_334_table_and_summary_recomputed(cmp):
     assert (s["wee_within_3pts"], s["spr_within_15pct"], s["limiter_agree"]) == EXPECTED["wee_spr_limiter"]
     assert s["pearson_mrays"] == pytest.approx(EXPECTED["pearson"], abs=5e-4)
     assert s["within_15pct_per_instruction"] == EXPECTED["per_instruction_within_15pct"]
+    assert (s["within_15pct_kernel_time"], s["kernel_time_compared"]) == (EXPECTED["kernel_time_within_15pct"], 66)
+    # CUDA events around one launch include its launch overhead; ncu's gpu__time_duration does not:
+    # sibenik/1/while_while 140.0 us by events, 129.0 us by ncu, so 11.0 us of overhead (median over the
+    # 66 profiled configurations 11.4 us per launch)
+    row = next(r for r in cmp["rows"] if r["config"] == "sibenik/1/while_while")
+    assert row["measured"]["event_minus_kernel_us_per_launch"] == pytest.approx(11.0, abs=0.05)
+    assert s["median_event_overhead_us_per_launch"] == pytest.approx(11.36, abs=0.01)
     # where the simulator is still too fast: every primary-ray (generation 1) configuration, +21% to
     # +33% for the non-speculative kernels; it is slower only on Sibenik's bounce rays (9 configurations,
     # -16% to 0%), where the GPU's extra instructions hide behind its L1
@@ -125,18 +133,18 @@ def test_336_docs_block_is_up_to_date():
 def test_337_what_each_simulated_record_ran():
     """Depth-first: the whole card (132 SMs, every ray of the measured launch) and the 8-SM share,
     both with the slab test in two-operand min/max as nvcc compiles it for sm_90. Batch tracing:
-    8 SMs and the leaf collection the CUDA port has (the while-while loop from before the
-    simulator's leaf-collection fix, 3-operand min/max), so that each row compares one program;
-    those records predate the L1 tag stage too (no l1_tag_busy), and say so."""
+    8 SMs, the programs of traversal_programs.batch (the CUDA port has had the same leaf collection
+    since its re-measurement), two-operand min/max and the L1 tag stage."""
     m = _load("timing_measured.json")
     sim = _load("timing_simulated.json")
+    assert G.BATCH_PORT_CURRENT and m["batch_measurement"]["measured_at"] == "2026-12-21 18:17:11"
     for s_, g, k in G.configs():
         base = G.key(s_, g, k)
         if k in G.BATCH:
             r = sim[f"{base}@8"]
-            assert f"{base}@132" not in sim and r["two_operand_minmax"] is False, base
-            assert r["leaf_collection"].startswith("while-while"), base
-            assert "l1_tag_busy" not in r, base
+            assert f"{base}@132" not in sim and r["two_operand_minmax"] is True and r["validated"], base
+            assert r["l1_tag_busy"] > 0 and "leaf_collection" not in r, base
+            assert r["rays"] == len(G.ray_subset(m["configs"][base]["rays"], 8, 132)), base
             continue
         whole, share = sim[f"{base}@132"], sim[f"{base}@8"]
         assert whole["rays"] == m["configs"][base]["rays"] == m["scenes"][s_][f"rays{g}"], base

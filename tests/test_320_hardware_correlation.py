@@ -195,9 +195,9 @@ def test_327_divergent_loads_measured_on_the_gpu():
 
 
 def test_328_block_launch_analysis_and_simulator_side():
-    """experiments/block_launch_bench.py (written, not yet run on the device): its analysis on a
-    hand-made schedule, and the simulator side, which starts a block in the cycle after a slot
-    frees (no block-launch latency is modelled)."""
+    """experiments/block_launch_bench.py: its analysis on a hand-made schedule, the simulator side,
+    which starts a block in the cycle after a slot frees (no block-launch latency is modelled), and
+    the H100's measurement (results/h100/block_launch_measured.json, docs/hardware_correlation.md)."""
     import sys
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
     import numpy as np
@@ -215,3 +215,18 @@ def test_328_block_launch_analysis_and_simulator_side():
     s = LB.simulate_one("H100", 8, 2000)
     assert s["resident_simulated"] == 8 and s["blocks_per_sm_min"] == s["blocks_per_sm_max"] == 8 * LB.WAVES
     assert 40 <= s["refill_gap_cycles_median"] <= 70
+    # measured on the H100 (2026-12-21): a freed slot gets its next block 437-456 SM cycles later
+    # (median) at 8, 24 and 32 resident blocks once a block outlasts the refill (spin >= 20000);
+    # the first wave's blocks start about 24 cycles apart (175 / 576 / 777 cycles for 8 / 24 / 32)
+    m = json.loads((Path(__file__).resolve().parents[1] / "results" / "h100" / "block_launch_measured.json")
+                   .read_text())
+    assert m["device"].startswith("NVIDIA H100") and m["n_sm"] == 132
+    res = m["results"]
+    for R in (8, 24, 32):
+        for spin in (20000, 100000):
+            assert 430 <= res[f"R{R}_spin{spin}"]["refill_gap_cycles_median"] <= 460
+        assert res[f"R{R}_spin20000"]["first_wave_spread_cycles_median"] == {8: 175, 24: 576, 32: 777}[R]
+    # what the extra ~390 cycles per refill cost a traversal launch: while-while on Sibenik's primary
+    # rays, 12288 blocks over 132 SMs x 25 slots = 3.7 blocks per slot, so 2.7 refills per slot in
+    # 129 us x 1980 MHz = 255K cycles: 2.7 x 390 / 255K = 0.4%
+    assert 2.7 * (res["R24_spin20000"]["refill_gap_cycles_median"] - 52) / (129.0 * 1980) < 0.005

@@ -10,6 +10,9 @@ the simulation) are not emitted at all.
 With SIMT_SIM_NOINLINE=1 in the environment inline units stay functions of their own, so that a
 profiler can name them (experiments/profile_engine.py; about 2x slower: use a separate
 NUMBA_CACHE_DIR, as that script does, because numba's cache does not key on this switch).
+
+`prefetch_row` is an intrinsic that emits LLVM's prefetch for a register row: a hint to the host's
+caches that changes no value.
 """
 from __future__ import annotations
 

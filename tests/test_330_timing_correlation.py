@@ -20,14 +20,15 @@ import gpu_timing_correlation as G  # noqa: E402
 import preset_bandwidth as PB  # noqa: E402
 
 
-# the committed comparison (docs/hardware_correlation.md; depth-first kernels on the whole card with the
-# Hopper L1 tag stage, batch tracing on 8 SMs with the port's current leaf collection, measured again on
-# 2026-12-21): 21 of 84 configurations within 15% (was 0 before the tag stage), the fastest kernel agrees on
-# Sibenik's primary rays and Conference's second generation, 36 / 50 / 53 of 66 within the K,
-# sectors-per-request and limiter targets, 28 of 66 within 15% at the GPU's instruction count, 27 of 66
-# against ncu's kernel duration (the CUDA events add the launch overhead: 11.4 us per launch, median)
-EXPECTED = {"within_15pct": 21, "same_fastest": 2, "wee_spr_limiter": (36, 50, 53), "pearson": 0.9276,
-            "per_instruction_within_15pct": 28, "kernel_time_within_15pct": 27}
+# the committed comparison (docs/hardware_correlation.md; every kernel on the whole card with the Hopper
+# L1 tag stage, batch tracing measured again and simulated on 132 SMs on 2026-12-21): 31 of 84
+# configurations within 15% (21 before batch tracing ran on the whole card, 0 before the tag stage), the
+# fastest kernel agrees on Sibenik's primary rays and Conference's second generation, 36 / 50 / 52 of 66
+# within the K, sectors-per-request and limiter targets, 32 of 66 within 15% at the GPU's instruction
+# count, 31 of 66 against ncu's kernel duration (the CUDA events add the launch overhead: 11.4 us per
+# launch, median)
+EXPECTED = {"within_15pct": 31, "same_fastest": 2, "wee_spr_limiter": (36, 50, 52), "pearson": 0.9566,
+            "per_instruction_within_15pct": 32, "kernel_time_within_15pct": 31}
 
 
 def _load(name):
@@ -72,7 +73,7 @@ def test_332_occupancy_from_the_compiled_registers():
 
 def test_333_step_and_test_efficiency_agree(cmp):
     """Per inner-node step and per triangle test, the share of active lanes measured on the H100
-    (every ray) and simulated (the 8-SM share of the rays) agree within 0.04 for every kernel, and
+    (every ray) and simulated (the whole card, every ray) agree within 0.04 for every kernel, and
     within 0.02 except where GPU atomics order the rays (batch tracing, dynamic fetch on primary rays)."""
     def diff(r):
         return max(abs(r["measured"][k] - r["simulated"][k]) for k in ("step_efficiency", "test_efficiency")
@@ -83,7 +84,9 @@ def test_333_step_and_test_efficiency_agree(cmp):
     # on the whole card (every ray) a kernel whose warps hold fixed groups of rays (persistent warps
     # take 32 consecutive rays at a time) gives the GPU's step and test efficiency to the last digit;
     # dynamic fetch refills single lanes in the order the GPU's atomics happen to give
-    whole = [r for r in cmp["rows"] if r["sim_n_sm"] == 132]
+    # (batch tracing, on the whole card too, compacts its ray lists with atomics: within 0.04 above)
+    assert sum(r["sim_n_sm"] == 132 for r in cmp["rows"]) == 84
+    whole = [r for r in cmp["rows"] if r["sim_n_sm"] == 132 and r["kernel"] not in G.BATCH]
     assert len(whole) == 60
     assert max(diff(r) for r in whole if r["kernel"] not in ("dynamic_fetch_25", "dynamic_fetch_50",
                                                                "dynamic_fetch_75")) == 0.0
@@ -133,18 +136,22 @@ def test_336_docs_block_is_up_to_date():
 def test_337_what_each_simulated_record_ran():
     """Depth-first: the whole card (132 SMs, every ray of the measured launch) and the 8-SM share,
     both with the slab test in two-operand min/max as nvcc compiles it for sm_90. Batch tracing:
-    8 SMs, the programs of traversal_programs.batch (the CUDA port has had the same leaf collection
-    since its re-measurement), two-operand min/max and the L1 tag stage."""
+    the same two, with the programs of traversal_programs.batch (the CUDA port has had the same leaf
+    collection since its re-measurement), two-operand min/max and the L1 tag stage."""
     m = _load("timing_measured.json")
     sim = _load("timing_simulated.json")
     assert G.BATCH_PORT_CURRENT and m["batch_measurement"]["measured_at"] == "2026-12-21 18:17:11"
     for s_, g, k in G.configs():
         base = G.key(s_, g, k)
         if k in G.BATCH:
-            r = sim[f"{base}@8"]
-            assert f"{base}@132" not in sim and r["two_operand_minmax"] is True and r["validated"], base
-            assert r["l1_tag_busy"] > 0 and "leaf_collection" not in r, base
-            assert r["rays"] == len(G.ray_subset(m["configs"][base]["rays"], 8, 132)), base
+            share, whole = sim[f"{base}@8"], sim[f"{base}@132"]
+            for r in (share, whole):
+                assert r["two_operand_minmax"] is True and r["validated"] and r["l1_tag_busy"] > 0, base
+            assert share["rays"] == len(G.ray_subset(m["configs"][base]["rays"], 8, 132)), base
+            assert whole["rays"] == m["configs"][base]["rays"], base
+            # the whole card runs the host loop's passes the GPU runs; the 8-SM share, whose rays lack
+            # the few with the most leaves, runs as many or fewer
+            assert whole["passes"] == m["configs"][base]["passes"] >= share["passes"], base
             continue
         whole, share = sim[f"{base}@132"], sim[f"{base}@8"]
         assert whole["rays"] == m["configs"][base]["rays"] == m["scenes"][s_][f"rays{g}"], base

@@ -31,12 +31,17 @@ WORKLOADS = (
 )
 
 
-def run_workload(kernel: str, scene: str, gpu: str, generation: int, size: tuple[int, int]) -> dict:
+def prepare_workload(kernel: str, scene: str, generation: int, size: tuple[int, int]):
+    """The scene (the default one where the shared scene is absent), the rays of the generation and
+    the kernel's program: (work, generation's rays, program)."""
     if scene != "default" and shared_scene_path(scene) is None:
         scene = "default"
     work = prepare(scene, size[0], size[1], 1, 1)
-    gen = work.rays(0, generation)
-    prog = DF.build_kernel(kernel)
+    return work, work.rays(0, generation), DF.build_kernel(kernel)
+
+
+def run_workload(kernel: str, scene: str, gpu: str, generation: int, size: tuple[int, int]) -> dict:
+    work, gen, prog = prepare_workload(kernel, scene, generation, size)
     out = {"kernel": kernel, "scene": work.scene_name, "gpu": gpu, "generation": generation,
            "rays": int(gen.n_rays), "image": list(size)}
     for timing in (True, False):

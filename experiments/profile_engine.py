@@ -57,21 +57,15 @@ def _child(blocks: int, launches: int, info_path: str, workload: str = "bench", 
         def run_once():
             return dev.launch(prog, blocks, 256, args)
     else:  # one of bench_engine's real-work cases, by kernel name
-        from experiments.bench_engine import WORKLOADS
+        from experiments.bench_engine import WORKLOADS, prepare_workload
         from simt_sim.device import Device
         from traversal_programs import depth_first as DF
-        from traversal_programs.scenes import shared_scene_path
-        from traversal_programs.study import prepare
 
         spec = next((w for w in WORKLOADS if w[1] == workload), None)
         if spec is None:
             raise SystemExit(f"unknown workload {workload!r}: bench or one of {[w[1] for w in WORKLOADS]}")
         _, kernel, scene, gpu, generation, size = spec
-        if scene != "default" and shared_scene_path(scene) is None:
-            scene = "default"
-        work = prepare(scene, size[0], size[1], 1, 1)
-        gen = work.rays(0, generation)
-        prog = DF.build_kernel(kernel)
+        work, gen, prog = prepare_workload(kernel, scene, generation, size)
         DF.trace(Device(preset(gpu), timing=timing), kernel, work.bvh, gen.rays[:64], program=prog)
 
         def run_once():

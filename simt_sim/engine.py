@@ -747,7 +747,9 @@ def simt_pop(g, next_pc, warps):
 @inline_unit
 def scoreboard_ready(g, npc, prog, warps):
     """Earliest cycle the registers and predicates instruction npc reads or writes are ready, and
-    whether the latest of them waits on memory."""
+    whether the latest of them waits on memory. Each of those registers' rows is prefetched into the
+    host's caches on the way: by the time the warp issues npc the other schedulers' visits have
+    evicted them (a hint, no value changes)."""
     dep_regs = prog.dep_regs
     dep_preds = prog.dep_preds
     reg_ready = warps.reg_ready
@@ -759,6 +761,7 @@ def scoreboard_ready(g, npc, prog, warps):
         r = dep_regs[npc, k2]
         if r < 0:
             break
+        prefetch_row(warps.regs_u, g, r)
         if reg_ready[g, r] > t_dep:
             t_dep = reg_ready[g, r]
             wait_mem = reg_mem[g, r]
@@ -1104,13 +1107,6 @@ def simulate(prog, icfg, fcfg, warps, blocks, sch, ms, ctrs, scr):
                         _set_error(err, E_PC_RANGE, npc, g, -1, 0, cycle, warps.block[g], n_code)
                         break
                     t_dep, wait_mem = scoreboard_ready(g, npc, prog, warps)
-                    # the registers of the warp's next instruction: by the time it issues, the
-                    # other schedulers' visits have evicted them from the host's caches
-                    for k2 in range(prog.dep_regs.shape[1]):
-                        r = prog.dep_regs[npc, k2]
-                        if r < 0:
-                            break
-                        prefetch_row(warps.regs_u, g, r)
                     earliest = cycle + np.int64(issue_lat)
                     if earliest > t_dep:
                         wait_mem = 0

@@ -142,9 +142,10 @@ __device__ __forceinline__ void park(int (&slot)[P], int node)
 
 // The traversal loop of one ray (depth_first._traverse): IFIF = if-if, P > 0 = speculative with P
 // postpone slots, TH > 0 = leave the loop after a leaf round when fewer than TH lanes are active.
+// `lanes`: the warp's lanes that enter (the speculative loop reconverges them; unused otherwise).
 template <bool IFIF, int P, int TH, bool COUNT>
 __device__ __forceinline__ void traverse(Ray& r, const float4* __restrict__ nodes, const float4* __restrict__ tris,
-                                         LocalStack& st, int (&slot)[P > 0 ? P : 1], Counters& cnt)
+                                         LocalStack& st, int (&slot)[P > 0 ? P : 1], Counters& cnt, unsigned lanes)
 {
     if constexpr (IFIF) {
         while (r.node != SENTINEL) {
@@ -158,33 +159,48 @@ __device__ __forceinline__ void traverse(Ray& r, const float4* __restrict__ node
                 intersect_leaf<COUNT>(r, leaf, tris, cnt);
             }
         }
-    } else {
+    } else if constexpr (P > 0) {
+    // Speculative: the lanes reconverge where the simulator's IPDOM stack reconverges them (after
+    // the inner loop, after the leaf rounds, at the outer loop's head). Without the __syncwarp
+    // calls, Volta+ independent thread scheduling lets the lanes that leave the inner loop first
+    // run their leaf rounds alone: 2.2-4.9x the simulated test instructions at a quarter of their
+    // SIMT efficiency (ncu source counters, results/h100/sass_profile.json), while the _count
+    // variants, whose counters constrain the compiler, grouped the lanes as the simulator does.
+    unsigned live = lanes;
+    __syncwarp(live);  // persistent kernels: the lanes that refilled rejoin the others first
+    for (;;) {
+        live = __ballot_sync(live, r.node != SENTINEL);
+        if (r.node == SENTINEL) break;
+        while ((unsigned)r.node < (unsigned)SENTINEL) {
+            count_lanes<COUNT>(cnt.steps, cnt.step_lanes);
+            inner_step(r, nodes, st);
+            if (r.node < 0 && slot[P - 1] >= 0) { park<P>(slot, r.node); r.node = st.pop(r.sp); }
+            if (!__any_sync(__activemask(), slot[0] >= 0)) break;
+        }
+        __syncwarp(live);
+        while (slot[0] < 0) {
+            intersect_leaf<COUNT>(r, slot[0], tris, cnt);
+#pragma unroll
+            for (int k = 0; k < P - 1; k++) slot[k] = slot[k + 1];
+            slot[P - 1] = 0;
+            if (r.node < 0) { park<P>(slot, r.node); r.node = st.pop(r.sp); }
+        }
+        __syncwarp(live);
+        if constexpr (TH > 0) {
+            if (__popc(live) < TH) break;
+        }
+    }
+    } else {  // while-while (P = 0; the fetch threshold comes only with postpone slots)
+    static_assert(TH == 0, "a fetch threshold needs the speculative loop");
     while (r.node != SENTINEL) {
         while ((unsigned)r.node < (unsigned)SENTINEL) {
             count_lanes<COUNT>(cnt.steps, cnt.step_lanes);
             inner_step(r, nodes, st);
-            if constexpr (P > 0) {
-                if (r.node < 0 && slot[P - 1] >= 0) { park<P>(slot, r.node); r.node = st.pop(r.sp); }
-                if (!__any_sync(__activemask(), slot[0] >= 0)) break;
-            }
         }
-        if constexpr (P > 0) {
-            while (slot[0] < 0) {
-                intersect_leaf<COUNT>(r, slot[0], tris, cnt);
-#pragma unroll
-                for (int k = 0; k < P - 1; k++) slot[k] = slot[k + 1];
-                slot[P - 1] = 0;
-                if (r.node < 0) { park<P>(slot, r.node); r.node = st.pop(r.sp); }
-            }
-        } else {
-            while (r.node < 0) {
-                const int leaf = r.node;
-                r.node = st.pop(r.sp);
-                intersect_leaf<COUNT>(r, leaf, tris, cnt);
-            }
-        }
-        if constexpr (TH > 0) {
-            if (__popc(__activemask()) < TH) break;
+        while (r.node < 0) {
+            const int leaf = r.node;
+            r.node = st.pop(r.sp);
+            intersect_leaf<COUNT>(r, leaf, tris, cnt);
         }
     }
     }
@@ -208,9 +224,8 @@ __device__ __forceinline__ void start_ray(Ray& r, const float4* __restrict__ ray
 }
 
 // Reserve one slot per lane where cond holds with one atomic per warp (ballot, popc, rank).
-__device__ __forceinline__ int warp_append(bool cond, int* counter)
+__device__ __forceinline__ int warp_append(bool cond, int* counter, unsigned act = __activemask())
 {
-    const unsigned act = __activemask();
     const unsigned mask = __ballot_sync(act, cond);
     const int rank = __popc(mask & ((1u << (threadIdx.x & 31)) - 1u));
     int base = 0;
@@ -232,7 +247,7 @@ __device__ __forceinline__ void depth_first(const float4* __restrict__ rays, con
         const int ray = blockIdx.x * blockDim.x + threadIdx.x;
         if (ray >= n_rays) return;
         start_ray(r, rays, ray, st, slot);
-        traverse<IFIF, P, TH, COUNT>(r, nodes, tris, st, slot, cnt);
+        traverse<IFIF, P, TH, COUNT>(r, nodes, tris, st, slot, cnt, __activemask());
         store_result(r, ray, tri_index, results);
         flush<COUNT>(cnt, counters);
         return;
@@ -241,16 +256,28 @@ __device__ __forceinline__ void depth_first(const float4* __restrict__ rays, con
     // refill while the others keep their stacks (dynamic fetch, TH > 0)
     int ray = -1;
     r.node = SENTINEL;
+    // speculative: the lanes still running, kept explicitly (the simulator's loop body is straight-line
+    // code under guards, so its lanes enter each traversal together)
+    unsigned lanes = __activemask();
     for (;;) {
         const bool done = r.node == SENTINEL;
         if (done && ray >= 0) store_result(r, ray, tri_index, results);
-        const int next = warp_append(done, ray_counter);
-        if (done) {
-            ray = next;
-            if (ray >= n_rays) { flush<COUNT>(cnt, counters); return; }
-            start_ray(r, rays, ray, st, slot);
+        if constexpr (P > 0) {
+            const int next = warp_append(done, ray_counter, lanes);
+            if (done) ray = next;
+            const bool finished = done && ray >= n_rays;
+            lanes = __ballot_sync(lanes, !finished);
+            if (finished) { flush<COUNT>(cnt, counters); return; }
+            if (done) start_ray(r, rays, ray, st, slot);
+        } else {
+            const int next = warp_append(done, ray_counter);
+            if (done) {
+                ray = next;
+                if (ray >= n_rays) { flush<COUNT>(cnt, counters); return; }
+                start_ray(r, rays, ray, st, slot);
+            }
         }
-        traverse<IFIF, P, TH, COUNT>(r, nodes, tris, st, slot, cnt);
+        traverse<IFIF, P, TH, COUNT>(r, nodes, tris, st, slot, cnt, lanes);
     }
 }
 

@@ -16,6 +16,8 @@ tests/test_330_timing_correlation.py).
     python experiments/gpu_timing_correlation.py simulate MEASURED OUT [--sms 8]   # CPU, resumes
     python experiments/gpu_timing_correlation.py table MEASURED NCU SIMULATED       # markdown + summary
     python experiments/gpu_timing_correlation.py docs       # rewrite docs/hardware_correlation.md's block
+    python experiments/gpu_timing_correlation.py adopt-depth-first MEASURED NCU NEW_MEASURED NEW_NCU --note WHY
+                        # a new device run's depth-first rows into the committed files (batch rows kept)
 
 (`measure`, `ncu-pass`, `ncu-metrics`, `ncu-regex` and `ncu-parse` are the device-side steps that
 run.sh calls.) Committed results: results/h100/timing_measured.json, timing_ncu.json (+ the raw
@@ -651,6 +653,38 @@ def ncu_derived(m: dict) -> dict:
     }
 
 
+def adopt_depth_first(committed_measured: str, committed_ncu: str, new_measured: str, new_ncu: str, note: str) -> None:
+    """Take a new device run's depth-first rows (speed, counters, ncu) into the committed files; batch
+    tracing keeps its rows and their ncu profile. The new run's top-level facts (date, registers,
+    blocks per SM, digests, microbenchmarks) become the file's; the replaced depth-first speeds stay
+    in `depth_first_replaced` with their date and `note` (why they were measured again)."""
+    old, new = json.loads(Path(committed_measured).read_text()), json.loads(Path(new_measured).read_text())
+    if new.get("errors"):
+        raise SystemExit(f"the new run has errors: {new['errors']}")
+    df = [k for k in new["configs"] if k.split("/")[2] in DF_KERNELS]
+    if not df or not all(new["configs"][k]["validated"] and new["configs"][k]["count_run"]["validated"] for k in df):
+        raise SystemExit("the new run's depth-first rows are missing or not validated")
+    out = {k: v for k, v in new.items() if k != "configs"}
+    out["configs"] = {k: (new["configs"][k] if k in df else v) for k, v in old["configs"].items()}
+    out["depth_first_replaced"] = {
+        "measured_at": old["measured_at"], "note": note,
+        "registers": {k: old["registers"][k] for k in DF_KERNELS}, "blocks_per_sm": {k: old["blocks_per_sm"][k] for k in DF_KERNELS},
+        "mrays_per_s": {k: old["configs"][k]["mrays_per_s"] for k in df}}
+    if "batch_measurement" in old:
+        bm = {k: v for k, v in old["batch_measurement"].items() if k != "depth_first_remeasured_mrays_per_s"}
+        bm["note"] = "the 24 batch-tracing rows come from this run (and its ncu profile); the depth-first rows from measured_at"
+        out["batch_measurement"] = bm
+    write_json_atomic(committed_measured, out)
+    ncu_old, ncu_new = json.loads(Path(committed_ncu).read_text()), json.loads(Path(new_ncu).read_text())
+    missing = [k for k in df if k not in ncu_new]
+    if missing:
+        raise SystemExit(f"the new ncu file lacks {missing[:3]}...")
+    merged = {k: (ncu_new[k] if k in df else v) for k, v in ncu_old.items()}
+    merged["_missing_metrics"] = sorted(set(ncu_old.get("_missing_metrics", [])) | set(ncu_new.get("_missing_metrics", [])))
+    write_json_atomic(committed_ncu, merged)
+    print(f"adopted {len(df)} depth-first rows measured at {new['measured_at']}")
+
+
 # ---- CPU: the simulator on the same BVH and rays ----------------------------------------------------------
 def scaled_preset(name: str, n_sm: int, blocks_per_sm: int, prog_regs: int):
     """The preset with n_sm of its SMs and the same share of L2 and DRAM bandwidth (per-SM load
@@ -1161,6 +1195,10 @@ def main(argv=None) -> int:
     p.add_argument("ncu")
     p.add_argument("simulated")
     p.add_argument("--sms", type=int, nargs="+", default=list(COMPARED_SMS))
+    p = sub.add_parser("adopt-depth-first")
+    for n in ("measured", "ncu", "new_measured", "new_ncu"):
+        p.add_argument(n)
+    p.add_argument("--note", required=True)
     sub.add_parser("docs")
     a = ap.parse_args(argv)
     if a.cmd == "pack":
@@ -1177,6 +1215,8 @@ def main(argv=None) -> int:
         ncu_parse(a.csv, a.manifest, a.out)
     elif a.cmd == "simulate":
         simulate(a.measured, a.out, a.sms, a.jobs, a.only)
+    elif a.cmd == "adopt-depth-first":
+        adopt_depth_first(a.measured, a.ncu, a.new_measured, a.new_ncu, a.note)
     elif a.cmd == "table":
         load = (lambda p: json.loads(Path(p).read_text()))
         cmp = compare(load(a.measured), load(a.ncu), load(a.simulated), a.sms)

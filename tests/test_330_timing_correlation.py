@@ -21,14 +21,15 @@ import preset_bandwidth as PB  # noqa: E402
 
 
 # the committed comparison (docs/hardware_correlation.md; every kernel on the whole card with the Hopper
-# L1 tag stage, batch tracing measured again and simulated on 132 SMs on 2026-12-21): 31 of 84
-# configurations within 15% (21 before batch tracing ran on the whole card, 0 before the tag stage), the
-# fastest kernel agrees on Sibenik's primary rays and Conference's second generation, 36 / 50 / 52 of 66
-# within the K, sectors-per-request and limiter targets, 32 of 66 within 15% at the GPU's instruction
-# count, 31 of 66 against ncu's kernel duration (the CUDA events add the launch overhead: 11.4 us per
-# launch, median)
-EXPECTED = {"within_15pct": 31, "same_fastest": 2, "wee_spr_limiter": (36, 50, 52), "pearson": 0.9566,
-            "per_instruction_within_15pct": 32, "kernel_time_within_15pct": 31}
+# L1 tag stage; the depth-first kernels measured again on 2026-12-21 19:35 after the CUDA speculative
+# loop was made to reconverge its lanes where the simulator's IPDOM stack does, batch tracing measured
+# on 2026-12-21 18:17): 42 of 84 configurations within 15% (31 before the speculative loop's fix, 21
+# before batch tracing ran on the whole card, 0 before the tag stage), the fastest kernel agrees on
+# Sibenik's primary rays, 55 / 66 / 58 of 66 within the K, sectors-per-request and limiter targets, 42
+# of 66 within 15% at the GPU's instruction count, 38 of 66 against ncu's kernel duration (the CUDA
+# events add the launch overhead: 10.3 us per launch, median)
+EXPECTED = {"within_15pct": 42, "same_fastest": 1, "wee_spr_limiter": (55, 66, 58), "pearson": 0.9879,
+            "per_instruction_within_15pct": 42, "kernel_time_within_15pct": 38}
 
 
 def _load(name):
@@ -98,8 +99,8 @@ def test_334_table_and_summary_recomputed(cmp):
     assert s["configs"] == 84 and s["wee_compared"] == s["spr_compared"] == 66  # ncu: 60 depth-first + 6 batch
     table = G.table(cmp)
     assert len(table.splitlines()) == 2 + 84
-    # measured Mrays/s of while-while on Sibenik's primary rays: 786432 rays / 0.140 ms
-    assert re.search(r"\| sibenik \| 1 \| while_while \| 5619 \|", table)
+    # measured Mrays/s of while-while on Sibenik's primary rays: 786432 rays / 0.1411 ms
+    assert re.search(r"\| sibenik \| 1 \| while_while \| 5574 \|", table)
     # the targets, as committed (docs/hardware_correlation.md); see the doc for the causes
     assert s["within_15pct"] == EXPECTED["within_15pct"]
     assert sum(v["same_fastest"] for v in s["ranking"].values()) == EXPECTED["same_fastest"]
@@ -108,19 +109,19 @@ def test_334_table_and_summary_recomputed(cmp):
     assert s["within_15pct_per_instruction"] == EXPECTED["per_instruction_within_15pct"]
     assert (s["within_15pct_kernel_time"], s["kernel_time_compared"]) == (EXPECTED["kernel_time_within_15pct"], 66)
     # CUDA events around one launch include its launch overhead; ncu's gpu__time_duration does not:
-    # sibenik/1/while_while 140.0 us by events, 129.0 us by ncu, so 11.0 us of overhead (median over the
-    # 66 profiled configurations 11.4 us per launch)
+    # sibenik/1/while_while 141.1 us by events, 130.4 us by ncu, so 10.7 us of overhead (median over the
+    # 66 profiled configurations 10.3 us per launch)
     row = next(r for r in cmp["rows"] if r["config"] == "sibenik/1/while_while")
-    assert row["measured"]["event_minus_kernel_us_per_launch"] == pytest.approx(11.0, abs=0.05)
-    assert s["median_event_overhead_us_per_launch"] == pytest.approx(11.36, abs=0.01)
-    # where the simulator is still too fast: every primary-ray (generation 1) configuration, +21% to
-    # +33% for the non-speculative kernels; it is slower only on Sibenik's bounce rays (9 configurations,
-    # -16% to 0%), where the GPU's extra instructions hide behind its L1
+    assert row["measured"]["event_minus_kernel_us_per_launch"] == pytest.approx(10.72, abs=0.05)
+    assert s["median_event_overhead_us_per_launch"] == pytest.approx(10.32, abs=0.01)
+    # where the simulator is still too fast: every primary-ray (generation 1) configuration (+15% to +40%);
+    # it is slower only on Sibenik's bounce rays (17 configurations, -16% to 0%), where the GPU's extra
+    # instructions hide behind its L1
     err = {r["config"]: r["speed_error"] for r in cmp["rows"]}
-    assert all(e > 0.2 for k, e in err.items() if k.split("/")[1] == "1")
+    assert all(e > 0.14 for k, e in err.items() if k.split("/")[1] == "1")
     slower = sorted(k for k, e in err.items() if e <= 0)
-    assert len(slower) == 9 and all(k.startswith(("sibenik/2/", "sibenik/3/")) for k in slower)
-    assert min(err.values()) == pytest.approx(-0.156, abs=5e-4)  # sibenik/3/if_if
+    assert len(slower) == 17 and all(k.startswith(("sibenik/2/", "sibenik/3/")) for k in slower)
+    assert min(err.values()) == pytest.approx(-0.162, abs=5e-4)  # sibenik/3/if_if
 
 
 def test_336_docs_block_is_up_to_date():
@@ -161,8 +162,8 @@ def test_337_what_each_simulated_record_ran():
         # simulated with the Hopper L1 tag stage (one 128-B line per SM cycle): its busy share is recorded
         assert whole["l1_tag_busy"] > 0 and share["l1_tag_busy"] > 0, base
         # the same programs on the whole card: a longer tail, so never faster where each ray sits in a
-        # fixed block (measured: 2.2% slower or more); persistent kernels take rays from a global counter
-        # in a different order across 132 SMs than across 8 (measured -25% to +3.3%)
+        # fixed block (measured: 2.6% slower or more); persistent kernels take rays from a global counter
+        # in a different order across 132 SMs than across 8 (measured -24% to -6%)
         gain = whole["mrays_per_s"] / share["mrays_per_s"] - 1
         assert gain <= (0.05 if k in G.PERSISTENT else 0.0), base
 

@@ -530,3 +530,44 @@ extern "C" __global__ void l1_gather(const float4* __restrict__ table, int mask,
     if (threadIdx.x == 0) spans[blockIdx.x] = t1 - t0;
     if (acc == 0x12345u) sink[0] = acc;
 }
+
+// ---- dependent-issue latency (one warp, one chain: each op waits for the one before) ----------------------
+#define LAT_BENCH(NAME, PTX)                                                                                     \
+    extern "C" __global__ void NAME(int iters, long long* spans, unsigned* sink)                              \
+    {                                                                                                          \
+        unsigned x = threadIdx.x + 0x3f800000u, k = 0x3f800001u;                                               \
+        __syncwarp();                                                                                          \
+        long long t0 = clock64();                                                                              \
+        for (int i = 0; i < iters; i++) {                                                                      \
+            asm volatile(PTX : "+r"(x) : "r"(k)); asm volatile(PTX : "+r"(x) : "r"(k));                        \
+            asm volatile(PTX : "+r"(x) : "r"(k)); asm volatile(PTX : "+r"(x) : "r"(k));                        \
+            asm volatile(PTX : "+r"(x) : "r"(k)); asm volatile(PTX : "+r"(x) : "r"(k));                        \
+            asm volatile(PTX : "+r"(x) : "r"(k)); asm volatile(PTX : "+r"(x) : "r"(k));                        \
+        }                                                                                                      \
+        long long t1 = clock64();                                                                              \
+        if (threadIdx.x == 0) spans[blockIdx.x] = t1 - t0;                                                     \
+        if (x == 0x12345u) sink[0] = 1;                                                                        \
+    }
+LAT_BENCH(lat_ffma, "fma.rn.f32 %0, %0, %1, %1;")
+LAT_BENCH(lat_fmin, "min.f32 %0, %0, %1;")
+LAT_BENCH(lat_fmin_fmax, "{ min.f32 %0, %0, %1; max.f32 %0, %0, %1; }")
+LAT_BENCH(lat_imad, "mad.lo.u32 %0, %0, %1, %1;")
+LAT_BENCH(lat_fsetp_sel, "{ .reg .pred p; setp.lt.f32 p, %0, %1; selp.b32 %0, %1, %0, p; }")
+LAT_BENCH(lat_rcp, "rcp.approx.ftz.f32 %0, %0;")
+
+// local-memory pointer chase (LDL hits in L1): the traversal stacks' path
+extern "C" __global__ void lat_ldl(int iters, long long* spans, unsigned* sink)
+{
+    volatile int s[64];
+    for (int i = 0; i < 64; i++) s[i] = (i * 37 + 11 + threadIdx.x) & 63;
+    int j = threadIdx.x & 63;
+    for (int i = 0; i < 64; i++) j = s[j];  // warm
+    __syncwarp();
+    long long t0 = clock64();
+    for (int i = 0; i < iters; i++) {
+        j = s[j]; j = s[j]; j = s[j]; j = s[j]; j = s[j]; j = s[j]; j = s[j]; j = s[j];
+    }
+    long long t1 = clock64();
+    if (threadIdx.x == 0) spans[blockIdx.x] = t1 - t0;
+    if (j == 0x12345) sink[0] = 1;
+}

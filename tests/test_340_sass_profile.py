@@ -96,3 +96,61 @@ def test_344_where_the_gpus_extra_instructions_are(prof):
         extra = {c: g["classes"].get(c, 0) - s["classes"].get(c, 0) for c in list(SP.SASS_CLASSES) + ["other"]}
         assert extra["reconvergence"] > 0 and extra["constant_load"] > 0 and extra["int_address_move"] > 0, k
         assert extra["predicate"] < 0, k
+
+
+import occupancy_sweep as OS  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def occ():
+    return _load("occupancy_measured.json"), _load("occupancy_simulated.json")
+
+
+def test_345_the_primary_ray_error_is_largest_at_low_occupancy(occ):
+    """experiments/occupancy_sweep.py: the persistent kernel with exactly k resident blocks per SM
+    (k = 1..32) on the H100 and on the simulated whole card. The simulator is too fast by +28% to
+    +48% at 1-8 blocks per SM on every swept scene-generation, and the error shrinks towards full
+    occupancy (Sibenik's primary rays +28% at 32, Conference's +19%, Sibenik generation 3 -4%): a
+    latency error, which more warps hide, not a throughput one."""
+    meas, sim = occ
+    assert meas["device"] == "NVIDIA H100 80GB HBM3" and meas["registers"] == 31
+    assert all(v["validated"] for v in meas["configs"].values()) and all(v["validated"] for v in sim.values()
+                                                                          if "blocks_per_sm" in v)
+    rows = OS.compare(meas, sim)
+    assert len(rows) == 18
+    err = {(r["config"], r["blocks_per_sm"]): r["error"] for r in rows}
+    for c in ("sibenik/1/persistent", "sibenik/3/persistent", "conference/1/persistent"):
+        low = [err[(c, k)] for k in (1, 2, 4)]
+        assert min(low) > 0.25, c
+        assert err[(c, 32)] < min(low) - 0.1, c
+    assert err[("sibenik/1/persistent", 32)] == pytest.approx(0.280, abs=5e-3)
+    assert err[("sibenik/3/persistent", 32)] == pytest.approx(-0.043, abs=5e-3)
+    # on the GPU, Sibenik's primary rays run faster with 16 blocks per SM than with 32 (5117 against
+    # 4865 Mrays/s); the simulator agrees in direction (6958 against 6227)
+    g = meas["configs"]
+    assert g["sibenik/1/persistent@16"]["mrays_per_s"] > g["sibenik/1/persistent@32"]["mrays_per_s"]
+    assert sim["sibenik/1/persistent@16"]["mrays_per_s"] > sim["sibenik/1/persistent@32"]["mrays_per_s"]
+    # 32 blocks per SM is the committed full-occupancy simulation of the persistent kernel
+    full = _load("timing_simulated.json")
+    for c in ("sibenik/1/persistent", "sibenik/3/persistent", "conference/1/persistent"):
+        assert sim[f"{c}@32"]["mrays_per_s"] == pytest.approx(full[f"{c}@132"]["mrays_per_s"], rel=1e-12)
+
+
+def test_346_one_warp_is_slower_on_the_gpu_though_the_chained_latencies_agree(occ):
+    """One warp (and one block of two) of the persistent kernel over 2048 rays: the H200 (the GH100 SM)
+    takes 1.55-1.59x the simulated time on primary rays and 1.33-1.34x on Sibenik generation 3. The
+    dependent-issue latencies of the slab test's FFMA / FMNMX and of IMAD measure 4.1-4.5 SM cycles
+    per operation with the loop's overhead (the preset: 4), and a local-memory chase 41.3 (the
+    preset: L1 hit 36 plus the address's 4): the gap is not in those latencies."""
+    meas, sim = occ
+    from simt_sim.config import preset
+
+    cfg = preset("H100")
+    r = OS.single_ratios(meas, sim)
+    assert len(r) == 6 and meas["single_device"] == "NVIDIA H200"
+    assert all(1.54 < v < 1.60 for c, v in r.items() if "/1/" in c)
+    assert all(1.32 < v < 1.35 for c, v in r.items() if "/3/" in c)
+    lat = meas["latency"]
+    for name in ("lat_ffma", "lat_fmin", "lat_fmin_fmax", "lat_imad"):
+        assert cfg.alu_latency <= lat[name] < cfg.alu_latency + 0.6, name
+    assert lat["lat_ldl"] == pytest.approx(cfg.l1_hit_latency + cfg.alu_latency, rel=0.05)

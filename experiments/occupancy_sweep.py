@@ -1,0 +1,308 @@
+"""Speed against occupancy, GPU and simulator (issue 12): where the primary-ray error starts.
+
+At full occupancy the H100 preset simulates primary rays 15-34% faster than the H100 runs them;
+at 5% occupancy (experiments/gpu_simt_correlation.py, 12K rays) it was 20% slower. This sweep
+runs the persistent kernel (the while-while loop with rays from a global counter) with exactly k
+resident 64-thread blocks per SM, k = 1, 2, 4, 8, 16, 32, on both sides: on the GPU the grid is
+132 x k blocks (each SM receives k; the kernel's registers allow 32), on the simulated whole card
+the register file admits exactly k blocks and the grid is the same. The ratio of the two speeds
+against k shows whether the model's error is one of latency (low k, few warps to hide it) or of
+throughput (high k).
+
+    python experiments/occupancy_sweep.py measure DATA OUT --cubin CUBIN     # device (after pack; DATA as measure's)
+    python experiments/occupancy_sweep.py simulate MEASURED OUT [--jobs 2]   # CPU, resumes
+    python experiments/occupancy_sweep.py report MEASURED SIMULATED
+
+Committed: results/h100/occupancy_measured.json, occupancy_simulated.json (test_345).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from experiments.gpu_timing_correlation import (BLOCK, GPU, HEIGHT, WIDTH, _prepare_data, _relabel_memory,  # noqa: E402
+                                                 digest, hit_check, key, sim_metrics, warm_device,
+                                                 write_json_atomic)
+
+LEVELS = (1, 2, 4, 8, 16, 32)
+SWEEP = (("sibenik", 1), ("sibenik", 3), ("conference", 1))
+KERNEL = "persistent"
+REPEATS = 9
+LAUNCH_OVERHEAD_MS = 0.0103  # the CUDA events' launch overhead per launch (median of 66 profiled configurations)
+
+
+def measure(data_dir: str, out_path: str, cubin: str) -> None:
+    import cupy as cp
+
+    gpu = GPU(Path(cubin))
+    info = _prepare_data(Path(data_dir))
+    res = {"device": gpu.props["name"].decode(), "sm_count": gpu.n_sm, "kernel": KERNEL, "block": BLOCK,
+           "registers": gpu.f(KERNEL).num_regs, "max_blocks_per_sm": gpu.blocks_per_sm(KERNEL),
+           "measured_at": time.strftime("%Y-%m-%d %H:%M:%S"), "repeats": REPEATS, "scenes": info, "configs": {}}
+    for scene in sorted({s for s, _ in SWEEP}):
+        d = np.load(Path(data_dir) / f"{scene}.npz")
+        gpu.upload_scene(d)
+        for s, g in SWEEP:
+            if s != scene:
+                continue
+            rays_np = d[f"rays{g}"].astype(np.float32)
+            n = len(rays_np)
+            rays = cp.asarray(rays_np)
+            results = cp.empty((n, 2), cp.int32)
+            ray_counter = cp.zeros(1, cp.int32)
+            counters = cp.zeros(4, cp.uint64)
+            for k in LEVELS:
+                grid = gpu.n_sm * k
+                times = []
+                for _ in range(REPEATS + 1):
+                    ray_counter.fill(0)
+                    results.fill(-7)
+                    a, b = cp.cuda.Event(), cp.cuda.Event()
+                    a.record()
+                    gpu.f(KERNEL)((grid,), (BLOCK,), (rays, gpu.nodes, gpu.tris, gpu.tri_index, results, np.int32(n),
+                                                      ray_counter, counters))
+                    b.record()
+                    b.synchronize()
+                    times.append(cp.cuda.get_elapsed_time(a, b))
+                r = results.get()
+                chk = hit_check(r[:, 0].view(np.float32), r[:, 1], d[f"ref_t{g}"], d[f"ref_tri{g}"])
+                ms = float(np.median(times[1:]))
+                res["configs"][f"{key(s, g, KERNEL)}@{k}"] = {
+                    "blocks_per_sm": k, "grid": grid, "rays": n, "kernel_ms": ms, "kernel_ms_all": times[1:],
+                    "mrays_per_s": n / (ms / 1e3) / 1e6, **chk}
+                print(f"{s}/{g} k={k:2d}: {n / ms / 1e3:8.1f} Mrays/s  valid {chk['validated']}", flush=True)
+                write_json_atomic(out_path, res)
+    write_json_atomic(out_path, res)
+
+
+def simulate_one(args) -> tuple:
+    cfg_key, k, measured_path = args
+    from simt_sim.config import preset
+    from traversal_programs import depth_first as DF
+    from traversal_programs.study import check_hits, prepare
+
+    meas = json.loads(Path(measured_path).read_text())
+    scene, gen, kernel = cfg_key.split("/")
+    work = prepare(scene, WIDTH, HEIGHT, 1, 1)
+    r = work.rays(0, int(gen))
+    if digest(r.rays, r.reference.t, r.reference.tri) != meas["scenes"][scene][f"digest_rays{gen}"]:
+        raise RuntimeError(f"{cfg_key}: rays differ from the device's")
+    orig = DF.build_kernel(kernel, two_operand_minmax=True)
+    prog = _relabel_memory(orig)
+    base = preset("H100")
+    per_warp = -(-orig.n_regs * 32 // base.register_alloc_unit) * base.register_alloc_unit
+    # exactly k resident blocks per SM: the register file holds k blocks' warps
+    cfg = base.with_(registers_per_sm=k * (BLOCK // 32) * per_warp)
+    assert cfg.occupancy(BLOCK, orig.n_regs, orig.shared_bytes)["blocks_per_sm"] == k
+    t0 = time.time()
+    dev = warm_device(cfg)
+    run = DF.trace(dev, kernel, work.bvh, r.rays, scene_addrs=DF.upload_scene(dev, work.bvh), program=prog)
+    check_hits(run, r, f"{cfg_key} at {k} blocks per SM")
+    rec = sim_metrics([run.stats], [prog], [orig], r.n_rays)
+    rec |= {"blocks_per_sm": k, "grid": run.grid, "n_sm": cfg.n_sm, "rays": int(r.n_rays), "validated": True,
+            "sim_wall_s": time.time() - t0}
+    return f"{cfg_key}@{k}", rec
+
+
+def simulate(measured: str, out: str, jobs: int) -> None:
+    from concurrent.futures import ProcessPoolExecutor
+
+    meas = json.loads(Path(measured).read_text())
+    res = json.loads(Path(out).read_text()) if Path(out).exists() else {}
+    todo = [(c.split("@")[0], v["blocks_per_sm"], measured) for c, v in meas["configs"].items() if c not in res]
+    # the cheap ones (high occupancy) first
+    todo.sort(key=lambda t: -t[1])
+    with ProcessPoolExecutor(jobs) as ex:
+        for k, rec in ex.map(simulate_one, todo):
+            res[k] = rec
+            write_json_atomic(out, res)
+            print(f"{k:34s} {rec['mrays_per_s']:9.1f} Mrays/s ({rec['sim_wall_s']:.0f} s)", flush=True)
+
+
+SINGLE_RAYS = 2048  # the first rays of the image (two rows of primary rays): one warp takes them 32 at a time
+SINGLE_SHAPES = ((1, 32), (1, 64))  # (grid, block): one warp, then two warps of one block on one SM
+
+
+def measure_single(data_dir: str, out_path: str, cubin: str) -> None:
+    """The latency-bound end: the persistent kernel with one warp (and one block of two warps) on
+    the whole GPU, over the first SINGLE_RAYS rays of each swept scene-generation."""
+    import cupy as cp
+
+    gpu = GPU(Path(cubin))
+    _prepare_data(Path(data_dir))
+    res = json.loads(Path(out_path).read_text()) if Path(out_path).exists() else {}
+    res["single_measured_at"] = time.strftime("%Y-%m-%d %H:%M:%S")
+    res["single_device"] = gpu.props["name"].decode()
+    single = res.setdefault("single", {})
+    for scene in sorted({s for s, _ in SWEEP}):
+        d = np.load(Path(data_dir) / f"{scene}.npz")
+        gpu.upload_scene(d)
+        for s, g in SWEEP:
+            if s != scene:
+                continue
+            rays_np = d[f"rays{g}"][:SINGLE_RAYS].astype(np.float32)
+            n = len(rays_np)
+            rays, results = cp.asarray(rays_np), cp.empty((n, 2), cp.int32)
+            ray_counter, counters = cp.zeros(1, cp.int32), cp.zeros(4, cp.uint64)
+            for grid, block in SINGLE_SHAPES:
+                times = []
+                for _ in range(REPEATS + 1):
+                    ray_counter.fill(0)
+                    a, b = cp.cuda.Event(), cp.cuda.Event()
+                    a.record()
+                    gpu.f(KERNEL)((grid,), (block,), (rays, gpu.nodes, gpu.tris, gpu.tri_index, results, np.int32(n),
+                                                      ray_counter, counters))
+                    b.record()
+                    b.synchronize()
+                    times.append(cp.cuda.get_elapsed_time(a, b))
+                r = results.get()
+                chk = hit_check(r[:, 0].view(np.float32), r[:, 1], d[f"ref_t{g}"][:n], d[f"ref_tri{g}"][:n])
+                ms = float(np.median(times[1:]))
+                single[f"{key(s, g, KERNEL)}@{grid}x{block}"] = {"grid": grid, "block": block, "rays": n, "kernel_ms": ms,
+                                                                 "kernel_ms_all": times[1:], **chk}
+                print(f"{s}/{g} {grid}x{block}: {ms * 1e3:8.1f} us  valid {chk['validated']}", flush=True)
+    write_json_atomic(out_path, res)
+
+
+def simulate_single(measured: str, out: str) -> None:
+    """The same launches on one simulated H100 SM (one warp or one block; nothing else contends)."""
+    from simt_sim.config import preset
+    from traversal_programs import depth_first as DF
+    from traversal_programs.study import prepare
+
+    meas = json.loads(Path(measured).read_text())
+    res = json.loads(Path(out).read_text()) if Path(out).exists() else {}
+    single = res.setdefault("single", {})
+    for c, m in meas.get("single", {}).items():
+        scene, gen, kernel = c.split("@")[0].split("/")
+        work = prepare(scene, WIDTH, HEIGHT, 1, 1)
+        gr = work.rays(0, int(gen))
+        n = m["rays"]
+        prog = DF.build_kernel(kernel, two_operand_minmax=True)
+        dev = warm_device(preset("H100").with_(n_sm=1))
+        addrs = DF.upload_scene(dev, work.bvh)
+        args = dict(addrs, rays=dev.upload(gr.rays[:n]), results=dev.malloc(8 * n), n_rays=n,
+                    counter=dev.upload(np.zeros(1, np.uint32)))
+        st = dev.launch(prog, m["grid"], m["block"], args)
+        out_ = dev.download(args["results"], 2 * n, np.uint32).reshape(n, 2)
+        chk = hit_check(out_[:, 0].view(np.float32).copy(), out_[:, 1].view(np.int32).copy(), gr.reference.t[:n],
+                        gr.reference.tri[:n])
+        if not chk["validated"]:
+            raise RuntimeError(f"{c}: simulated hits differ from the reference")
+        single[c] = {"cycles": st.cycles, "time_s": st.time_s, "kernel_ms": st.time_s * 1e3,
+                     "warp_insts": st.total("warp_insts"), **chk}
+        print(f"{c}: {st.cycles} cycles, {st.time_s * 1e6:.1f} us (GPU {m['kernel_ms'] * 1e3:.1f} us)", flush=True)
+        write_json_atomic(out, res)
+
+
+LATENCY_KERNELS = {"lat_ffma": 8, "lat_fmin": 8, "lat_fmin_fmax": 16, "lat_imad": 8, "lat_fsetp_sel": 16, "lat_rcp": 8,
+                   "lat_ldl": 8}  # kernel -> dependent operations per loop iteration
+
+
+def measure_latency(out_path: str, cubin: str, iters: int = 4096) -> None:
+    """Dependent-issue latency of the instructions the traversal loops chain (one warp, one chain):
+    SM cycles per operation from the warp's clock64 span (loop overhead included, about 1 of 8-16)."""
+    import cupy as cp
+
+    gpu = GPU(Path(cubin))
+    res = json.loads(Path(out_path).read_text()) if Path(out_path).exists() else {}
+    lat = res.setdefault("latency", {})
+    res["latency_device"] = gpu.props["name"].decode()
+    spans, sink = cp.zeros(1, cp.int64), cp.zeros(1, cp.uint32)
+    for name, per in LATENCY_KERNELS.items():
+        vals = []
+        for _ in range(4):  # the first warms the instruction cache
+            gpu.f(name)((1,), (32,), (np.int32(iters), spans, sink))
+            cp.cuda.Device().synchronize()
+            vals.append(float(spans.get()[0]) / (per * iters))
+        lat[name] = float(np.median(vals[1:]))
+        print(f"{name:16s} {lat[name]:6.2f} cycles per dependent operation", flush=True)
+    write_json_atomic(out_path, res)
+
+
+def compare(meas: dict, sim: dict) -> list[dict]:
+    rows = []
+    for c, m in meas["configs"].items():
+        if c in sim:
+            s = sim[c]
+            rows.append({"config": c.split("@")[0], "blocks_per_sm": m["blocks_per_sm"], "gpu": m["mrays_per_s"],
+                         "sim": s["mrays_per_s"], "error": s["mrays_per_s"] / m["mrays_per_s"] - 1,
+                         "sim_issue": s["issue_slot_utilization"], "sim_top": s["top_stalls"][0][0]})
+    return sorted(rows, key=lambda r: (r["config"], r["blocks_per_sm"]))
+
+
+def single_ratios(meas: dict, sim: dict) -> dict:
+    """GPU time over simulated time of the single-warp / single-block launches (the GPU's events less
+    the 10.3 us median launch overhead of the traversal launches, docs/hardware_correlation.md)."""
+    return {c: (m["kernel_ms"] - LAUNCH_OVERHEAD_MS) / sim["single"][c]["kernel_ms"]
+            for c, m in meas.get("single", {}).items() if c in sim.get("single", {})}
+
+
+def report(measured: str, simulated: str) -> str:
+    meas, sim = json.loads(Path(measured).read_text()), json.loads(Path(simulated).read_text())
+    rows = compare(meas, sim)
+    lines = ["| configuration | blocks per SM | GPU Mrays/s | simulated | error | simulated issue use | simulated top stall |",
+             "|---|---:|---:|---:|---:|---:|---|"]
+    for r in rows:
+        lines.append(f"| {r['config']} | {r['blocks_per_sm']} | {r['gpu']:.0f} | {r['sim']:.0f} | {r['error']:+.1%} | "
+                     f"{r['sim_issue']:.2f} | {r['sim_top']} |")
+    out = "\n".join(lines)
+    ratios = single_ratios(meas, sim)
+    if ratios:
+        out += ("\n\n| launch (grid x block) | GPU us | simulated us | GPU / simulated |\n|---|---:|---:|---:|\n" +
+                "\n".join(f"| {c} | {meas['single'][c]['kernel_ms'] * 1e3:.1f} | {sim['single'][c]['kernel_ms'] * 1e3:.1f} "
+                          f"| {r:.2f} |" for c, r in ratios.items()))
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    p = sub.add_parser("measure")
+    p.add_argument("data")
+    p.add_argument("out")
+    p.add_argument("--cubin", default="gpu_kernels.cubin")
+    p = sub.add_parser("simulate")
+    p.add_argument("measured")
+    p.add_argument("out")
+    p.add_argument("--jobs", type=int, default=2)
+    p = sub.add_parser("measure-single")
+    p.add_argument("data")
+    p.add_argument("out")
+    p.add_argument("--cubin", default="gpu_kernels.cubin")
+    p = sub.add_parser("measure-latency")
+    p.add_argument("out")
+    p.add_argument("--cubin", default="gpu_kernels.cubin")
+    p = sub.add_parser("simulate-single")
+    p.add_argument("measured")
+    p.add_argument("out")
+    p = sub.add_parser("report")
+    p.add_argument("measured")
+    p.add_argument("simulated")
+    a = ap.parse_args(argv)
+    if a.cmd == "measure":
+        measure(a.data, a.out, a.cubin)
+    elif a.cmd == "measure-single":
+        measure_single(a.data, a.out, a.cubin)
+    elif a.cmd == "measure-latency":
+        measure_latency(a.out, a.cubin)
+    elif a.cmd == "simulate-single":
+        simulate_single(a.measured, a.out)
+    elif a.cmd == "simulate":
+        simulate(a.measured, a.out, a.jobs)
+    else:
+        print(report(a.measured, a.simulated))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

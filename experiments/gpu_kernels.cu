@@ -571,3 +571,27 @@ extern "C" __global__ void lat_ldl(int iters, long long* spans, unsigned* sink)
     if (threadIdx.x == 0) spans[blockIdx.x] = t1 - t0;
     if (j == 0x12345) sink[0] = 1;
 }
+
+// a loop whose trip count (1-8) each lane draws from its own LCG (uniform = 1: all lanes draw the same):
+// the inner loop diverges and reconverges once per outer iteration (one warp; clock64 span).
+// lat_loop lets nvcc unroll the inner loop; lat_loop_rolled keeps it rolled (FFMA, IADD, ISETP and
+// the taken back-edge BRA per iteration), the instruction stream of its simulated twin
+#define LAT_LOOP(NAME, PRAGMA)                                                                                   \
+    extern "C" __global__ void NAME(int iters, int uniform, long long* spans, float* sink)                     \
+    {                                                                                                          \
+        unsigned x = uniform ? 12345u : 12345u + threadIdx.x * 2654435761u;                                    \
+        float f = 1.0f + threadIdx.x;                                                                          \
+        __syncwarp();                                                                                          \
+        long long t0 = clock64();                                                                              \
+        for (int i = 0; i < iters; i++) {                                                                      \
+            x = x * 1664525u + 1013904223u;                                                                    \
+            const int n = (int)(x >> 29) + 1;                                                                  \
+            PRAGMA                                                                                             \
+            for (int j = 0; j < n; j++) f = __fmaf_rn(f, 0.999f, 0.5f);                                        \
+        }                                                                                                      \
+        long long t1 = clock64();                                                                              \
+        if (threadIdx.x == 0) spans[blockIdx.x] = t1 - t0;                                                     \
+        sink[threadIdx.x] = f;                                                                                 \
+    }
+LAT_LOOP(lat_loop, )
+LAT_LOOP(lat_loop_rolled, _Pragma("unroll 1"))

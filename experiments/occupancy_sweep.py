@@ -229,6 +229,82 @@ def measure_latency(out_path: str, cubin: str, iters: int = 4096) -> None:
     write_json_atomic(out_path, res)
 
 
+LOOP_ITERS = (256, 512)  # the per-iteration cost is the difference of two spans (setup and drain cancel)
+
+
+def lcg_trip_counts(iters: int, uniform: bool) -> np.ndarray:
+    """Inner-loop trip counts of lat_loop: (iters, 32) per lane, as the kernel's LCG draws them."""
+    x = np.full(32, 12345, np.uint64) if uniform else (12345 + np.arange(32, dtype=np.uint64) * 2654435761) % 2**32
+    out = np.empty((iters, 32), np.int64)
+    for i in range(iters):
+        x = (x * 1664525 + 1013904223) % 2**32
+        out[i] = (x >> 29) + 1
+    return out
+
+
+def measure_loop(out_path: str, cubin: str) -> None:
+    """SM cycles per outer iteration of lat_loop (one warp), uniform and divergent trip counts."""
+    import cupy as cp
+
+    gpu = GPU(Path(cubin))
+    res = json.loads(Path(out_path).read_text()) if Path(out_path).exists() else {}
+    spans, sink = cp.zeros(1, cp.int64), cp.zeros(32, cp.float32)
+    loop = res.setdefault("loop", {"device": gpu.props["name"].decode()})
+    for kernel in ("lat_loop", "lat_loop_rolled"):
+        for uniform in (1, 0):
+            cyc = {}
+            for iters in LOOP_ITERS:
+                vals = []
+                for _ in range(4):
+                    gpu.f(kernel)((1,), (32,), (np.int32(iters), np.int32(uniform), spans, sink))
+                    cp.cuda.Device().synchronize()
+                    vals.append(float(spans.get()[0]))
+                cyc[iters] = float(np.median(vals[1:]))
+            per = (cyc[LOOP_ITERS[1]] - cyc[LOOP_ITERS[0]]) / (LOOP_ITERS[1] - LOOP_ITERS[0])
+            loop[f"{kernel}_{'uniform' if uniform else 'divergent'}"] = {"spans": cyc, "cycles_per_outer_iteration": per}
+            print(f"{kernel} uniform={uniform}: {per:.1f} SM cycles per outer iteration", flush=True)
+    write_json_atomic(out_path, res)
+
+
+def simulate_loop(out: str) -> dict:
+    """lat_loop's twin in the simulator's ISA on one H100 SM, one warp."""
+    from simt_sim.builder import KernelBuilder
+    from simt_sim.config import preset
+    from simt_sim.device import Device
+
+    res = {}
+    for uniform in (1, 0):
+        cyc = {}
+        for iters in LOOP_ITERS:
+            b = KernelBuilder("lat_loop")
+            tid = b.s2r("tid")
+            x = b.mov(12345)
+            if not uniform:
+                b.imad(tid, b.mov(2654435761), x, out=x)
+            f = b.fadd(b.i2f(tid), 1.0)
+            a_, c_ = b.mov(1664525), b.mov(1013904223)
+            i = b.mov(0)
+            with b.while_(lambda: b.isetp("lt", i, iters)):
+                b.imad(x, a_, c_, out=x)
+                n = b.iadd(b.shr(x, 29), 1)
+                j = b.mov(0)
+                with b.while_(lambda: b.isetp("lt", j, n)):
+                    b.ffma(f, 0.999, 0.5, out=f)
+                    b.iadd(j, 1, out=j)
+                b.iadd(i, 1, out=i)
+            b.st("global", b.imad(tid, 4, b.param("out")), f)
+            prog = b.build()
+            dev = Device(preset("H100").with_(n_sm=1))
+            st = dev.launch(prog, 1, 32, {"out": dev.malloc(128)})
+            cyc[iters] = st.cycles
+        per = (cyc[LOOP_ITERS[1]] - cyc[LOOP_ITERS[0]]) / (LOOP_ITERS[1] - LOOP_ITERS[0])
+        res["uniform" if uniform else "divergent"] = {"cycles": cyc, "cycles_per_outer_iteration": per}
+    full = json.loads(Path(out).read_text()) if Path(out).exists() else {}
+    full["loop"] = res
+    write_json_atomic(out, full)
+    return res
+
+
 def compare(meas: dict, sim: dict) -> list[dict]:
     rows = []
     for c, m in meas["configs"].items():
@@ -282,6 +358,11 @@ def main(argv=None) -> int:
     p = sub.add_parser("measure-latency")
     p.add_argument("out")
     p.add_argument("--cubin", default="gpu_kernels.cubin")
+    p = sub.add_parser("measure-loop")
+    p.add_argument("out")
+    p.add_argument("--cubin", default="gpu_kernels.cubin")
+    p = sub.add_parser("simulate-loop")
+    p.add_argument("out")
     p = sub.add_parser("simulate-single")
     p.add_argument("measured")
     p.add_argument("out")
@@ -295,6 +376,10 @@ def main(argv=None) -> int:
         measure_single(a.data, a.out, a.cubin)
     elif a.cmd == "measure-latency":
         measure_latency(a.out, a.cubin)
+    elif a.cmd == "measure-loop":
+        measure_loop(a.out, a.cubin)
+    elif a.cmd == "simulate-loop":
+        print(json.dumps(simulate_loop(a.out), indent=1))
     elif a.cmd == "simulate-single":
         simulate_single(a.measured, a.out)
     elif a.cmd == "simulate":

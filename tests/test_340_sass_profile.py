@@ -154,3 +154,19 @@ def test_346_one_warp_is_slower_on_the_gpu_though_the_chained_latencies_agree(oc
     for name in ("lat_ffma", "lat_fmin", "lat_fmin_fmax", "lat_imad"):
         assert cfg.alu_latency <= lat[name] < cfg.alu_latency + 0.6, name
     assert lat["lat_ldl"] == pytest.approx(cfg.l1_hit_latency + cfg.alu_latency, rel=0.05)
+
+
+def test_347_a_loop_with_a_taken_branch_per_iteration_costs_the_gpu_more(occ):
+    """lat_loop_rolled (one warp; per inner iteration VIADD, FFMA, ISETP and a taken back-edge BRA; the
+    trip count 1-8 from an LCG) against its twin in the simulator's ISA: the H200 takes 1.57x the
+    simulated cycles with every lane on the same trip count (183.1 against 116.7 per outer iteration,
+    4.54 inner iterations) and 2.06x when the lanes' trip counts differ (367.2 against 177.9): the same
+    1.55-1.59x as one warp of the traversal kernel, so the loop and branch cost is the lead."""
+    meas, sim = occ
+    g, s = meas["loop"], sim["loop"]
+    uni = g["lat_loop_rolled_uniform"]["cycles_per_outer_iteration"] / s["uniform"]["cycles_per_outer_iteration"]
+    div = g["lat_loop_rolled_divergent"]["cycles_per_outer_iteration"] / s["divergent"]["cycles_per_outer_iteration"]
+    assert uni == pytest.approx(1.569, abs=0.005) and div == pytest.approx(2.064, abs=0.005)
+    # the simulated twin is exact: 256 more outer iterations, the same inner trips as the GPU's LCG
+    trips = OS.lcg_trip_counts(512, True)[256:, 0].sum()
+    assert trips == 1162  # 4.54 per outer iteration

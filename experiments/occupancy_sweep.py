@@ -12,8 +12,11 @@ throughput (high k).
     python experiments/occupancy_sweep.py measure DATA OUT --cubin CUBIN     # device (after pack; DATA as measure's)
     python experiments/occupancy_sweep.py simulate MEASURED OUT [--jobs 2]   # CPU, resumes
     python experiments/occupancy_sweep.py report MEASURED SIMULATED
+    python experiments/occupancy_sweep.py measure-single DATA OUT / simulate-single MEASURED OUT  # one warp, one block
+    python experiments/occupancy_sweep.py measure-latency OUT                 # dependent-issue chains (device)
+    python experiments/occupancy_sweep.py measure-loop OUT / simulate-loop OUT  # a loop, a taken branch per iteration
 
-Committed: results/h100/occupancy_measured.json, occupancy_simulated.json (test_345).
+Committed: results/h100/occupancy_measured.json, occupancy_simulated.json (test_345-347).
 """
 from __future__ import annotations
 

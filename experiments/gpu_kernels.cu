@@ -573,11 +573,12 @@ extern "C" __global__ void lat_ldl(int iters, long long* spans, unsigned* sink)
 }
 
 // a loop whose trip count (1-8) each lane draws from its own LCG (uniform = 1: all lanes draw the same):
-// the inner loop diverges and reconverges once per outer iteration (one warp; clock64 span).
+// the inner loop diverges and reconverges once per outer iteration (one warp; clock64 span); `base` adds to
+// every trip count, so that two bases separate the inner iteration's cost from the outer one's.
 // lat_loop lets nvcc unroll the inner loop; lat_loop_rolled keeps it rolled (FFMA, IADD, ISETP and
 // the taken back-edge BRA per iteration), the instruction stream of its simulated twin
 #define LAT_LOOP(NAME, PRAGMA)                                                                                   \
-    extern "C" __global__ void NAME(int iters, int uniform, long long* spans, float* sink)                     \
+    extern "C" __global__ void NAME(int iters, int uniform, long long* spans, float* sink, int base)           \
     {                                                                                                          \
         unsigned x = uniform ? 12345u : 12345u + threadIdx.x * 2654435761u;                                    \
         float f = 1.0f + threadIdx.x;                                                                          \
@@ -585,7 +586,7 @@ extern "C" __global__ void lat_ldl(int iters, long long* spans, unsigned* sink)
         long long t0 = clock64();                                                                              \
         for (int i = 0; i < iters; i++) {                                                                      \
             x = x * 1664525u + 1013904223u;                                                                    \
-            const int n = (int)(x >> 29) + 1;                                                                  \
+            const int n = (int)(x >> 29) + 1 + base;                                                           \
             PRAGMA                                                                                             \
             for (int j = 0; j < n; j++) f = __fmaf_rn(f, 0.999f, 0.5f);                                        \
         }                                                                                                      \

@@ -15,6 +15,7 @@ throughput (high k).
     python experiments/occupancy_sweep.py measure-single DATA OUT / simulate-single MEASURED OUT  # one warp, one block
     python experiments/occupancy_sweep.py measure-latency OUT                 # dependent-issue chains (device)
     python experiments/occupancy_sweep.py measure-loop OUT / simulate-loop OUT  # a loop, a taken branch per iteration
+    python experiments/occupancy_sweep.py parse-single-profile DIR MEASURED  # gpu_single_warp_profile.sh's ncu output
 
 Committed: results/h100/occupancy_measured.json, occupancy_simulated.json (test_345-347).
 """
@@ -176,22 +177,29 @@ def measure_single(data_dir: str, out_path: str, cubin: str) -> None:
     write_json_atomic(out_path, res)
 
 
-def simulate_single(measured: str, out: str) -> None:
-    """The same launches on one simulated H100 SM (one warp or one block; nothing else contends)."""
+def simulate_single(measured: str, out: str, branch_latency: int | None = None, only_1x32: bool = False) -> dict:
+    """The same launches on one simulated H100 SM (one warp or one block; nothing else contends).
+    branch_latency: a what-if value for the preset's (then the records go to `branch_latency_whatif`)."""
     from simt_sim.config import preset
     from traversal_programs import depth_first as DF
     from traversal_programs.study import prepare
 
     meas = json.loads(Path(measured).read_text())
     res = json.loads(Path(out).read_text()) if Path(out).exists() else {}
-    single = res.setdefault("single", {})
+    single = (res.setdefault("single", {}) if branch_latency is None
+              else res.setdefault("branch_latency_whatif", {}).setdefault(str(branch_latency), {}))
     for c, m in meas.get("single", {}).items():
+        if only_1x32 and not c.endswith("@1x32"):
+            continue
         scene, gen, kernel = c.split("@")[0].split("/")
         work = prepare(scene, WIDTH, HEIGHT, 1, 1)
         gr = work.rays(0, int(gen))
         n = m["rays"]
         prog = DF.build_kernel(kernel, two_operand_minmax=True)
-        dev = warm_device(preset("H100").with_(n_sm=1))
+        cfg = preset("H100").with_(n_sm=1)
+        if branch_latency is not None:
+            cfg = cfg.with_(branch_latency=branch_latency)
+        dev = warm_device(cfg)
         addrs = DF.upload_scene(dev, work.bvh)
         args = dict(addrs, rays=dev.upload(gr.rays[:n]), results=dev.malloc(8 * n), n_rays=n,
                     counter=dev.upload(np.zeros(1, np.uint32)))
@@ -201,10 +209,15 @@ def simulate_single(measured: str, out: str) -> None:
                         gr.reference.tri[:n])
         if not chk["validated"]:
             raise RuntimeError(f"{c}: simulated hits differ from the reference")
+        states = {}
+        for per_region in st.warp_states.values():
+            for k_, v_ in per_region.items():
+                states[k_] = states.get(k_, 0) + int(v_)
         single[c] = {"cycles": st.cycles, "time_s": st.time_s, "kernel_ms": st.time_s * 1e3,
-                     "warp_insts": st.total("warp_insts"), **chk}
+                     "warp_insts": st.total("warp_insts"), "warp_states": states, **chk}
         print(f"{c}: {st.cycles} cycles, {st.time_s * 1e6:.1f} us (GPU {m['kernel_ms'] * 1e3:.1f} us)", flush=True)
         write_json_atomic(out, res)
+    return single
 
 
 LATENCY_KERNELS = {"lat_ffma": 8, "lat_fmin": 8, "lat_fmin_fmax": 16, "lat_imad": 8, "lat_fsetp_sel": 16, "lat_rcp": 8,
@@ -233,15 +246,16 @@ def measure_latency(out_path: str, cubin: str, iters: int = 4096) -> None:
 
 
 LOOP_ITERS = (256, 512)  # the per-iteration cost is the difference of two spans (setup and drain cancel)
+LOOP_BASE = 8  # the second base of lat_loop_rolled's trip counts (1-8, then 9-16)
 
 
-def lcg_trip_counts(iters: int, uniform: bool) -> np.ndarray:
+def lcg_trip_counts(iters: int, uniform: bool, base: int = 0) -> np.ndarray:
     """Inner-loop trip counts of lat_loop: (iters, 32) per lane, as the kernel's LCG draws them."""
     x = np.full(32, 12345, np.uint64) if uniform else (12345 + np.arange(32, dtype=np.uint64) * 2654435761) % 2**32
     out = np.empty((iters, 32), np.int64)
     for i in range(iters):
         x = (x * 1664525 + 1013904223) % 2**32
-        out[i] = (x >> 29) + 1
+        out[i] = (x >> 29) + 1 + base
     return out
 
 
@@ -253,19 +267,20 @@ def measure_loop(out_path: str, cubin: str) -> None:
     res = json.loads(Path(out_path).read_text()) if Path(out_path).exists() else {}
     spans, sink = cp.zeros(1, cp.int64), cp.zeros(32, cp.float32)
     loop = res.setdefault("loop", {"device": gpu.props["name"].decode()})
-    for kernel in ("lat_loop", "lat_loop_rolled"):
+    for kernel, base in (("lat_loop", 0), ("lat_loop_rolled", 0), ("lat_loop_rolled", LOOP_BASE)):
         for uniform in (1, 0):
             cyc = {}
             for iters in LOOP_ITERS:
                 vals = []
                 for _ in range(4):
-                    gpu.f(kernel)((1,), (32,), (np.int32(iters), np.int32(uniform), spans, sink))
+                    gpu.f(kernel)((1,), (32,), (np.int32(iters), np.int32(uniform), spans, sink, np.int32(base)))
                     cp.cuda.Device().synchronize()
                     vals.append(float(spans.get()[0]))
                 cyc[iters] = float(np.median(vals[1:]))
             per = (cyc[LOOP_ITERS[1]] - cyc[LOOP_ITERS[0]]) / (LOOP_ITERS[1] - LOOP_ITERS[0])
-            loop[f"{kernel}_{'uniform' if uniform else 'divergent'}"] = {"spans": cyc, "cycles_per_outer_iteration": per}
-            print(f"{kernel} uniform={uniform}: {per:.1f} SM cycles per outer iteration", flush=True)
+            name = f"{kernel}_{'uniform' if uniform else 'divergent'}" + (f"_base{base}" if base else "")
+            loop[name] = {"spans": cyc, "cycles_per_outer_iteration": per}
+            print(f"{name}: {per:.1f} SM cycles per outer iteration", flush=True)
     write_json_atomic(out_path, res)
 
 
@@ -276,7 +291,7 @@ def simulate_loop(out: str) -> dict:
     from simt_sim.device import Device
 
     res = {}
-    for uniform in (1, 0):
+    for uniform, base in ((1, 0), (0, 0), (1, LOOP_BASE), (0, LOOP_BASE)):
         cyc = {}
         for iters in LOOP_ITERS:
             b = KernelBuilder("lat_loop")
@@ -289,7 +304,7 @@ def simulate_loop(out: str) -> dict:
             i = b.mov(0)
             with b.while_(lambda: b.isetp("lt", i, iters)):
                 b.imad(x, a_, c_, out=x)
-                n = b.iadd(b.shr(x, 29), 1)
+                n = b.iadd(b.shr(x, 29), 1 + base)
                 j = b.mov(0)
                 with b.while_(lambda: b.isetp("lt", j, n)):
                     b.ffma(f, 0.999, 0.5, out=f)
@@ -301,11 +316,56 @@ def simulate_loop(out: str) -> dict:
             st = dev.launch(prog, 1, 32, {"out": dev.malloc(128)})
             cyc[iters] = st.cycles
         per = (cyc[LOOP_ITERS[1]] - cyc[LOOP_ITERS[0]]) / (LOOP_ITERS[1] - LOOP_ITERS[0])
-        res["uniform" if uniform else "divergent"] = {"cycles": cyc, "cycles_per_outer_iteration": per}
+        name = ("uniform" if uniform else "divergent") + (f"_base{base}" if base else "")
+        res[name] = {"cycles": cyc, "cycles_per_outer_iteration": per}
     full = json.loads(Path(out).read_text()) if Path(out).exists() else {}
     full["loop"] = res
     write_json_atomic(out, full)
     return res
+
+
+def parse_single_profile(folder: str, measured: str) -> None:
+    """experiments/gpu_single_warp_profile.sh's ncu output (raw page of each lone-warp launch) ->
+    `single_stalls` in the measured JSON: the warp's cycles by stall reason, its instructions."""
+    import csv
+
+    res = json.loads(Path(measured).read_text())
+    out = res.setdefault("single_stalls", {})
+    for f in sorted(Path(folder).glob("raw_*.csv")):
+        rows = list(csv.reader(open(f, newline="")))
+        start = next(i for i, r in enumerate(rows) if r and r[0] == "ID")
+        header, data = rows[start], rows[start + 2]
+        val = {c: float(v.replace(",", "")) for c, v in zip(header, data)
+               if c.startswith(("smsp__", "gpu__")) and v.replace(",", "").replace(".", "").isdigit()}
+        stalls = {c.split("stalled_")[1].split(".")[0]: v for c, v in val.items()
+                  if "issue_stalled" in c and "not_issued" not in c}
+        scene, gen = f.stem[len("raw_"):].rsplit("_", 1)
+        out[f"{scene}/{gen}/{KERNEL}@1x32"] = {"warp_insts": val["smsp__inst_executed.sum"],
+                                               "warp_cycles": val["smsp__warps_active.sum"],
+                                               "stall_cycles": stalls}
+    write_json_atomic(measured, res)
+
+
+# GPU stall reasons -> the simulator's warp states, for one lone warp (no other warp to select)
+SINGLE_GROUPS = {"dependency": ("wait", "short_scoreboard", "branch_resolving"), "memory": ("long_scoreboard",),
+                 "issue": ("selected",)}
+
+
+def single_breakdown(meas: dict, sim: dict) -> dict:
+    """Cycles per warp instruction of the lone warp, by group, GPU against simulator."""
+    out = {}
+    for c, g in meas.get("single_stalls", {}).items():
+        s = sim.get("single", {}).get(c, {}).get("warp_states")
+        if not s:
+            continue
+        gi = g["warp_insts"]
+        gpu = {k: sum(g["stall_cycles"].get(r, 0.0) for r in rs) / gi for k, rs in SINGLE_GROUPS.items()}
+        si = sim["single"][c]["warp_insts"]
+        simd = {"dependency": s.get("scoreboard", 0) / si, "memory": (s.get("memory", 0) + s.get("mshr", 0)) / si,
+                "unit_busy": s.get("unit_busy", 0) / si, "issue": s.get("selected", 0) / si}
+        out[c] = {"gpu_cycles_per_inst": g["warp_cycles"] / gi, "sim_cycles_per_inst": sum(s.values()) / si,
+                  "gpu": gpu, "sim": simd, "gpu_over_sim_insts": gi / si}
+    return out
 
 
 def compare(meas: dict, sim: dict) -> list[dict]:
@@ -366,9 +426,13 @@ def main(argv=None) -> int:
     p.add_argument("--cubin", default="gpu_kernels.cubin")
     p = sub.add_parser("simulate-loop")
     p.add_argument("out")
+    p = sub.add_parser("parse-single-profile")
+    p.add_argument("folder")
+    p.add_argument("measured")
     p = sub.add_parser("simulate-single")
     p.add_argument("measured")
     p.add_argument("out")
+    p.add_argument("--branch-latency", type=int, nargs="*", help="what-if values of the preset's branch_latency")
     p = sub.add_parser("report")
     p.add_argument("measured")
     p.add_argument("simulated")
@@ -383,8 +447,14 @@ def main(argv=None) -> int:
         measure_loop(a.out, a.cubin)
     elif a.cmd == "simulate-loop":
         print(json.dumps(simulate_loop(a.out), indent=1))
+    elif a.cmd == "parse-single-profile":
+        parse_single_profile(a.folder, a.measured)
     elif a.cmd == "simulate-single":
-        simulate_single(a.measured, a.out)
+        if a.branch_latency:
+            for bl in a.branch_latency:
+                simulate_single(a.measured, a.out, bl, only_1x32=True)
+        else:
+            simulate_single(a.measured, a.out)
     elif a.cmd == "simulate":
         simulate(a.measured, a.out, a.jobs)
     else:

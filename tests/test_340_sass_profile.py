@@ -156,17 +156,48 @@ def test_346_one_warp_is_slower_on_the_gpu_though_the_chained_latencies_agree(oc
     assert lat["lat_ldl"] == pytest.approx(cfg.l1_hit_latency + cfg.alu_latency, rel=0.05)
 
 
-def test_347_a_loop_with_a_taken_branch_per_iteration_costs_the_gpu_more(occ):
-    """lat_loop_rolled (one warp; per inner iteration VIADD, FFMA, ISETP and a taken back-edge BRA; the
-    trip count 1-8 from an LCG) against its twin in the simulator's ISA: the H200 takes 1.57x the
-    simulated cycles with every lane on the same trip count (183.1 against 116.7 per outer iteration,
-    4.54 inner iterations) and 2.06x when the lanes' trip counts differ (367.2 against 177.9): the same
-    1.55-1.59x as one warp of the traversal kernel, so the loop and branch cost is the lead."""
+def test_347_a_loop_iteration_and_a_divergent_exit_cost_the_gpu_more(occ):
+    """lat_loop_rolled, one warp: per inner iteration VIADD, FFMA, ISETP and a taken back-edge BRA (the
+    simulated twin: iadd, ffma, isetp and its loop's branches), trip counts 1-8 or 9-16 from an LCG,
+    the same in every lane or per lane. Eight more trips per outer iteration cost the H200 224 cycles,
+    28 per inner iteration, against 144 (18) simulated. The rest of an outer iteration costs the GPU 69
+    cycles with every lane on the same trip count and 158 when the trip counts differ (the divergent
+    exit and reconvergence: +89), against 35 and 35 simulated."""
     meas, sim = occ
     g, s = meas["loop"], sim["loop"]
-    uni = g["lat_loop_rolled_uniform"]["cycles_per_outer_iteration"] / s["uniform"]["cycles_per_outer_iteration"]
-    div = g["lat_loop_rolled_divergent"]["cycles_per_outer_iteration"] / s["divergent"]["cycles_per_outer_iteration"]
-    assert uni == pytest.approx(1.569, abs=0.005) and div == pytest.approx(2.064, abs=0.005)
-    # the simulated twin is exact: 256 more outer iterations, the same inner trips as the GPU's LCG
-    trips = OS.lcg_trip_counts(512, True)[256:, 0].sum()
-    assert trips == 1162  # 4.54 per outer iteration
+    cyc = (lambda d, k: d[k]["cycles_per_outer_iteration"])
+    gpu_iter = (cyc(g, "lat_loop_rolled_uniform_base8") - cyc(g, "lat_loop_rolled_uniform")) / 8
+    sim_iter = (cyc(s, "uniform_base8") - cyc(s, "uniform")) / 8
+    assert gpu_iter == pytest.approx(28.0, abs=0.01) and sim_iter == pytest.approx(18.0, abs=0.01)
+    assert (cyc(g, "lat_loop_rolled_divergent_base8") - cyc(g, "lat_loop_rolled_divergent")) / 8 == pytest.approx(28.0, abs=0.01)
+    # mean trips per outer iteration over the timed iterations 256-511: same in every lane / the warp's maximum
+    uni = OS.lcg_trip_counts(512, True)[256:, 0].mean()
+    div = OS.lcg_trip_counts(512, False)[256:].max(axis=1).mean()
+    assert (uni, div) == (1162 / 256, 2032 / 256)  # 4.54, 7.94
+    rest = {k: cyc(g, f"lat_loop_rolled_{k}") - t * gpu_iter for k, t in (("uniform", uni), ("divergent", div))}
+    assert rest["uniform"] == pytest.approx(69.0, abs=0.5) and rest["divergent"] == pytest.approx(157.9, abs=0.5)
+    for k, t in (("uniform", uni), ("divergent", div)):
+        assert cyc(s, k) - t * sim_iter == pytest.approx(35.0, abs=0.5), k
+
+
+def test_348_where_a_lone_warp_loses_its_cycles(occ):
+    """One warp of the persistent kernel (2048 rays), ncu's stall counters on the H200 against the
+    simulator's warp states, in cycles per warp instruction. Sibenik's primary rays: 5.19 on the GPU
+    (dependency waits: wait + short scoreboard + branch resolving 2.44, long scoreboard 1.66, the issue
+    cycle 1.00) against 3.73 simulated (scoreboard 2.06, memory 1.28, unit busy 0.34); the GPU also
+    executes 1.13x the instructions. Raising the preset's branch latency from 4 to 20 cycles narrows the
+    lone warp's gap only from 1.57x to 1.32x: branches are one part of it."""
+    meas, sim = occ
+    b = OS.single_breakdown(meas, sim)
+    assert len(b) == 3
+    s1 = b["sibenik/1/persistent@1x32"]
+    assert s1["gpu_cycles_per_inst"] == pytest.approx(5.19, abs=0.01) and s1["sim_cycles_per_inst"] == pytest.approx(3.73, abs=0.01)
+    assert s1["gpu"]["dependency"] == pytest.approx(2.44, abs=0.01) and s1["gpu"]["memory"] == pytest.approx(1.66, abs=0.01)
+    assert s1["sim"]["dependency"] == pytest.approx(2.06, abs=0.01) and s1["sim"]["memory"] == pytest.approx(1.28, abs=0.01)
+    for c, v in b.items():  # more cycles per instruction in both groups, and more instructions
+        assert v["gpu"]["dependency"] > v["sim"]["dependency"] and v["gpu"]["memory"] > v["sim"]["memory"], c
+        assert 1.12 < v["gpu_over_sim_insts"] < 1.18, c
+    wi = sim["branch_latency_whatif"]
+    ratio = {bl: (meas["single"]["sibenik/1/persistent@1x32"]["kernel_ms"] - OS.LAUNCH_OVERHEAD_MS)
+             / wi[bl]["sibenik/1/persistent@1x32"]["kernel_ms"] for bl in ("8", "12", "20")}
+    assert ratio["8"] > ratio["12"] > ratio["20"] > 1.3 and ratio["20"] == pytest.approx(1.325, abs=0.01)

@@ -596,3 +596,34 @@ extern "C" __global__ void lat_ldl(int iters, long long* spans, unsigned* sink)
     }
 LAT_LOOP(lat_loop, )
 LAT_LOOP(lat_loop_rolled, _Pragma("unroll 1"))
+
+// dependent loads through the read-only path as the traversal's node fetches issue them (LDG.E.128 /
+// LDG.E.CONSTANT), every lane on the same address (a coherent warp: one sector broadcast)
+extern "C" __global__ void lat_ldg128(const int4* __restrict__ table, int iters, long long* spans, unsigned* sink)
+{
+    int j = 0;
+    for (int i = 0; i < 8 * iters; i++) j = __ldg(&table[j]).x;  // warm L1: each launch starts it cold
+    __syncwarp();
+    long long t0 = clock64();
+    for (int i = 0; i < iters; i++) {
+        j = __ldg(&table[j]).x; j = __ldg(&table[j]).x; j = __ldg(&table[j]).x; j = __ldg(&table[j]).x;
+        j = __ldg(&table[j]).x; j = __ldg(&table[j]).x; j = __ldg(&table[j]).x; j = __ldg(&table[j]).x;
+    }
+    long long t1 = clock64();
+    if (threadIdx.x == 0) spans[blockIdx.x] = t1 - t0;
+    if (j == 0x12345) sink[0] = 1;
+}
+extern "C" __global__ void lat_ldg32(const int* __restrict__ table, int iters, long long* spans, unsigned* sink)
+{
+    int j = 0;
+    for (int i = 0; i < 8 * iters; i++) j = __ldg(&table[j]);  // warm L1: each launch starts it cold
+    __syncwarp();
+    long long t0 = clock64();
+    for (int i = 0; i < iters; i++) {
+        j = __ldg(&table[j]); j = __ldg(&table[j]); j = __ldg(&table[j]); j = __ldg(&table[j]);
+        j = __ldg(&table[j]); j = __ldg(&table[j]); j = __ldg(&table[j]); j = __ldg(&table[j]);
+    }
+    long long t1 = clock64();
+    if (threadIdx.x == 0) spans[blockIdx.x] = t1 - t0;
+    if (j == 0x12345) sink[0] = 1;
+}

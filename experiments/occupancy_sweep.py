@@ -242,6 +242,24 @@ def measure_latency(out_path: str, cubin: str, iters: int = 4096) -> None:
             vals.append(float(spans.get()[0]) / (per * iters))
         lat[name] = float(np.median(vals[1:]))
         print(f"{name:16s} {lat[name]:6.2f} cycles per dependent operation", flush=True)
+    # broadcast loads (every lane the same address) through the read-only path: a random cycle over a
+    # 32 KB table (2 K int4 or 8 K int entries), warmed inside each launch by a first untimed chase (a
+    # launch starts with its L1 invalidated): L1 hits
+    rng = np.random.default_rng(1)
+    for name, words, stride in (("lat_ldg128", 1 << 11, 4), ("lat_ldg32", 1 << 13, 1)):
+        order = rng.permutation(words)
+        nxt = np.empty(words, np.int32)
+        nxt[order] = np.roll(order, -1)
+        table = np.zeros((words, stride), np.int32)
+        table[:, 0] = nxt
+        dt = cp.asarray(table.ravel())
+        vals = []
+        for _ in range(4):
+            gpu.f(name)((1,), (32,), (dt, np.int32(iters // 8), spans, sink))
+            cp.cuda.Device().synchronize()
+            vals.append(float(spans.get()[0]) / (8 * (iters // 8)))
+        lat[name] = float(np.median(vals[1:]))
+        print(f"{name:16s} {lat[name]:6.2f} cycles per dependent load ({words} entries)", flush=True)
     write_json_atomic(out_path, res)
 
 

@@ -140,8 +140,8 @@ def test_346_one_warp_is_slower_on_the_gpu_though_the_chained_latencies_agree(oc
     """One warp (and one block of two) of the persistent kernel over 2048 rays: the H200 (the GH100 SM)
     takes 1.55-1.59x the simulated time on primary rays and 1.33-1.34x on Sibenik generation 3. The
     dependent-issue latencies of the slab test's FFMA / FMNMX and of IMAD measure 4.1-4.5 SM cycles
-    per operation with the loop's overhead (the preset: 4), and a local-memory chase 41.3 (the
-    preset: L1 hit 36 plus the address's 4): the gap is not in those latencies."""
+    per operation with the loop's overhead (the preset: 4), a local-memory chase 41.3 and a read-only
+    broadcast chase 39.3 (the preset: L1 hit 36 plus the address's 4): the gap is not in those latencies."""
     meas, sim = occ
     from simt_sim.config import preset
 
@@ -154,6 +154,11 @@ def test_346_one_warp_is_slower_on_the_gpu_though_the_chained_latencies_agree(oc
     for name in ("lat_ffma", "lat_fmin", "lat_fmin_fmax", "lat_imad"):
         assert cfg.alu_latency <= lat[name] < cfg.alu_latency + 0.6, name
     assert lat["lat_ldl"] == pytest.approx(cfg.l1_hit_latency + cfg.alu_latency, rel=0.05)
+    # the node fetches' path: read-only broadcast loads (LDG.E.CONSTANT, a warm 32 KB table) 39.3 cycles,
+    # against the preset's read-only path through L1 (36) plus the address's IMAD.WIDE (4)
+    assert cfg.ro_via_l1
+    for name in ("lat_ldg128", "lat_ldg32"):
+        assert lat[name] == pytest.approx(cfg.l1_hit_latency + cfg.alu_latency, rel=0.05), name
 
 
 def test_347_a_loop_iteration_and_a_divergent_exit_cost_the_gpu_more(occ):

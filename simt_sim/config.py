@@ -55,6 +55,7 @@ FIELD_RULES = {
     "max_registers_per_thread": ("int", POSITIVE), "register_alloc_unit": ("int", POSITIVE),
     "shared_per_sm": ("int", 0), "shared_alloc_unit": ("int", POSITIVE), "simt_stack_depth": ("int", POSITIVE),
     "alu_latency": ("int", 1), "mul_latency": ("int", 1), "sfu_latency": ("int", 1), "branch_latency": ("int", 1),
+    "taken_branch_latency": ("int", 0), "divergent_branch_latency": ("int", 0),
     "barrier_latency": ("int", 1), "shared_latency": ("int", 1), "shared_atomic_cycles": ("int", 0),
     "shared_banks": ("int", POSITIVE),
     "core_mhz": ("number", POSITIVE), "l2_mhz": ("number", POSITIVE),  # l2_mhz may also be None
@@ -127,6 +128,10 @@ class GPUConfig:
     mul_latency: int = 20
     sfu_latency: int = 36
     branch_latency: int = 4
+    # a warp's next issue after a bra that jumps (all its active lanes take it) / that splits the warp;
+    # 0: branch_latency (no preset sets them yet: docs/hardware_correlation.md measures the H100's)
+    taken_branch_latency: int = 0
+    divergent_branch_latency: int = 0
     barrier_latency: int = 4
     shared_latency: int = 50
     shared_atomic_cycles: int = 4

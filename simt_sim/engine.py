@@ -830,12 +830,16 @@ def issue_instruction(g, sm, s, q, cycle, n_issue_this, sample, timing, stamp, p
     if kind == isa.KIND_CTRL:
         # -------- control flow: the SIMT stack --------
         depth = icfg[K.IC_STACK_DEPTH]
+        bra_lat = 0.0
         if op == isa.OP_BRA:
             ctr[region, C_BRANCHES] += 1
             next_pc, diverged, overflow = simt_branch(g, top, pc, mask, emask, target, code[pc, isa.F_RECONV],
                                                       depth, warps)
             if diverged:
                 ctr[region, C_DIVERGENT_BRANCHES] += 1
+                bra_lat = fcfg[K.FC_LAT_DIVERGE]
+            elif next_pc != pc + 1:  # every active lane jumps
+                bra_lat = fcfg[K.FC_LAT_TAKEN]
             if overflow:
                 _set_error(err, E_STACK_OVERFLOW, pc, g, -1, 0, cycle, warps.block[g], depth)
                 return next_pc, issue_lat, kind, False
@@ -861,7 +865,7 @@ def issue_instruction(g, sm, s, q, cycle, n_issue_this, sample, timing, stamp, p
         else:
             _set_error(err, E_BAD_OPCODE, pc, g, -1, 0, cycle, warps.block[g], op)
             return next_pc, issue_lat, kind, False
-        issue_lat = fcfg[K.FC_LAT_CTRL]
+        issue_lat = max(fcfg[K.FC_LAT_CTRL], bra_lat)
         if op == isa.OP_BAR:
             issue_lat = max(issue_lat, fcfg[K.FC_BAR_LAT])
         return next_pc, issue_lat, kind, True

@@ -264,3 +264,34 @@ def test_2314_unknown_opcode_rejected_at_launch():
     prog.code[pc, isa.F_OP] = 23
     with pytest.raises((ProgramError, SimulationError, ValueError)):
         launch(prog, config=T1, out_words=32)
+
+
+def _branch_clock_delta(lanes_taking, config):
+    """clock around `if (p) iadd`, where p is false (the bra over the body taken) in `lanes_taking`
+    of the warp's 32 lanes: 0 none, 32 all, 16 half (divergent)."""
+    b = KernelBuilder("branch_cost")
+    out = b.param("out")
+    lane = b.s2r("laneid")
+    p = b.isetp("ge", lane, lanes_taking)  # true (body runs) where lane >= lanes_taking
+    x = b.mov(0)
+    c0 = b.s2r("clock")
+    with b.if_(p):
+        b.iadd(x, 1, out=x)
+    c1 = b.s2r("clock")
+    b.st("global", b.imad(lane, 4, out), b.isub(c1, c0))
+    st, dev, a = launch(b.build(), config=config, out_words=32)
+    return int(out_array(dev, a, 32)[31])
+
+
+@pytest.mark.parametrize("lanes_taking, taken_extra, divergent_extra", [(0, 0, 0), (32, 16, 0), (16, 0, 26)])
+def test_2315_taken_and_divergent_branch_latencies(lanes_taking, taken_extra, divergent_extra):
+    # docs/engine.md: a warp's next issue after a bra is max(branch_latency, taken_branch_latency) when
+    # every active lane jumps, max(branch_latency, divergent_branch_latency) when the bra splits the
+    # warp, branch_latency otherwise (0 = branch_latency: every preset). With branch_latency 4:
+    # taken_branch_latency 20 delays the jump by 20 - 4 = 16 cycles and nothing else;
+    # divergent_branch_latency 30 delays the split by 30 - 4 = 26 and nothing else.
+    base = _branch_clock_delta(lanes_taking, T1)
+    assert _branch_clock_delta(lanes_taking, T1.with_(taken_branch_latency=20)) - base == taken_extra
+    assert _branch_clock_delta(lanes_taking, T1.with_(divergent_branch_latency=30)) - base == divergent_extra
+    # 0 means branch_latency: the default machine is the one with both set to it
+    assert _branch_clock_delta(lanes_taking, T1.with_(taken_branch_latency=4, divergent_branch_latency=4)) == base

@@ -16,6 +16,8 @@ throughput (high k).
     python experiments/occupancy_sweep.py measure-latency OUT                 # dependent-issue chains (device)
     python experiments/occupancy_sweep.py measure-loop OUT / simulate-loop OUT  # a loop, a taken branch per iteration
     python experiments/occupancy_sweep.py parse-single-profile DIR MEASURED  # gpu_single_warp_profile.sh's ncu output
+    python experiments/occupancy_sweep.py calibrate-branches MEASURED SIMULATED  # fit the branch knobs, then try
+                        # them on the whole card at 2 and 32 blocks per SM (a what-if; no preset changes)
 
 Committed: results/h100/occupancy_measured.json, occupancy_simulated.json (test_345-347).
 """
@@ -89,7 +91,8 @@ def measure(data_dir: str, out_path: str, cubin: str) -> None:
 
 
 def simulate_one(args) -> tuple:
-    cfg_key, k, measured_path = args
+    cfg_key, k, measured_path = args[:3]
+    knobs = args[3] if len(args) > 3 else None  # preset overrides for a what-if
     from simt_sim.config import preset
     from traversal_programs import depth_first as DF
     from traversal_programs.study import check_hits, prepare
@@ -102,7 +105,7 @@ def simulate_one(args) -> tuple:
         raise RuntimeError(f"{cfg_key}: rays differ from the device's")
     orig = DF.build_kernel(kernel, two_operand_minmax=True)
     prog = _relabel_memory(orig)
-    base = preset("H100")
+    base = preset("H100").with_(**(knobs or {}))
     per_warp = -(-orig.n_regs * 32 // base.register_alloc_unit) * base.register_alloc_unit
     # exactly k resident blocks per SM: the register file holds k blocks' warps
     cfg = base.with_(registers_per_sm=k * (BLOCK // 32) * per_warp)
@@ -177,7 +180,8 @@ def measure_single(data_dir: str, out_path: str, cubin: str) -> None:
     write_json_atomic(out_path, res)
 
 
-def simulate_single(measured: str, out: str, branch_latency: int | None = None, only_1x32: bool = False) -> dict:
+def simulate_single(measured: str, out: str, branch_latency: int | None = None, only_1x32: bool = False,
+                    knobs: dict | None = None) -> dict:
     """The same launches on one simulated H100 SM (one warp or one block; nothing else contends).
     branch_latency: a what-if value for the preset's (then the records go to `branch_latency_whatif`)."""
     from simt_sim.config import preset
@@ -186,8 +190,12 @@ def simulate_single(measured: str, out: str, branch_latency: int | None = None, 
 
     meas = json.loads(Path(measured).read_text())
     res = json.loads(Path(out).read_text()) if Path(out).exists() else {}
-    single = (res.setdefault("single", {}) if branch_latency is None
-              else res.setdefault("branch_latency_whatif", {}).setdefault(str(branch_latency), {}))
+    if knobs:
+        single = res.setdefault("single_knobs_whatif", {})
+    elif branch_latency is None:
+        single = res.setdefault("single", {})
+    else:
+        single = res.setdefault("branch_latency_whatif", {}).setdefault(str(branch_latency), {})
     for c, m in meas.get("single", {}).items():
         if only_1x32 and not c.endswith("@1x32"):
             continue
@@ -199,6 +207,8 @@ def simulate_single(measured: str, out: str, branch_latency: int | None = None, 
         cfg = preset("H100").with_(n_sm=1)
         if branch_latency is not None:
             cfg = cfg.with_(branch_latency=branch_latency)
+        if knobs:
+            cfg = cfg.with_(**knobs)
         dev = warm_device(cfg)
         addrs = DF.upload_scene(dev, work.bvh)
         args = dict(addrs, rays=dev.upload(gr.rays[:n]), results=dev.malloc(8 * n), n_rays=n,
@@ -302,8 +312,9 @@ def measure_loop(out_path: str, cubin: str) -> None:
     write_json_atomic(out_path, res)
 
 
-def simulate_loop(out: str) -> dict:
-    """lat_loop's twin in the simulator's ISA on one H100 SM, one warp."""
+def simulate_loop(out: str | None, taken: int = 0, divergent: int = 0) -> dict:
+    """lat_loop's twin in the simulator's ISA on one H100 SM, one warp (taken / divergent: the preset's
+    branch knobs for a what-if; out None: return the cycles without writing)."""
     from simt_sim.builder import KernelBuilder
     from simt_sim.config import preset
     from simt_sim.device import Device
@@ -330,16 +341,81 @@ def simulate_loop(out: str) -> dict:
                 b.iadd(i, 1, out=i)
             b.st("global", b.imad(tid, 4, b.param("out")), f)
             prog = b.build()
-            dev = Device(preset("H100").with_(n_sm=1))
+            dev = Device(preset("H100").with_(n_sm=1, taken_branch_latency=taken, divergent_branch_latency=divergent))
             st = dev.launch(prog, 1, 32, {"out": dev.malloc(128)})
             cyc[iters] = st.cycles
         per = (cyc[LOOP_ITERS[1]] - cyc[LOOP_ITERS[0]]) / (LOOP_ITERS[1] - LOOP_ITERS[0])
         name = ("uniform" if uniform else "divergent") + (f"_base{base}" if base else "")
         res[name] = {"cycles": cyc, "cycles_per_outer_iteration": per}
+    if out is None:
+        return res
     full = json.loads(Path(out).read_text()) if Path(out).exists() else {}
     full["loop"] = res
     write_json_atomic(out, full)
     return res
+
+
+# the GPU's lat_loop_rolled records and the simulated twin's names for the same four launches
+LOOP_PAIRS = {"lat_loop_rolled_uniform": "uniform", "lat_loop_rolled_divergent": "divergent",
+              "lat_loop_rolled_uniform_base8": "uniform_base8", "lat_loop_rolled_divergent_base8": "divergent_base8"}
+TAKEN_GRID, DIVERGENT_GRID = (8, 10, 12, 14, 16, 18), (8, 12, 16, 20, 24, 28)
+
+
+BRANCH_SWEEP = (("sibenik/1/persistent", 2), ("sibenik/1/persistent", 32), ("conference/1/persistent", 32),
+                ("sibenik/3/persistent", 32))
+
+
+def branch_sweep(measured: str, out: str, jobs: int = 2) -> dict:
+    """The fitted branch knobs (calibrate_branches) on the whole card at a few occupancies of the sweep."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    res = json.loads(Path(out).read_text())
+    cal = res["branch_calibration"]
+    knobs = {"taken_branch_latency": cal["taken_branch_latency"], "divergent_branch_latency": cal["divergent_branch_latency"]}
+    todo = [(c, k, measured, knobs) for c, k in BRANCH_SWEEP]
+    sweep = {}
+    with ProcessPoolExecutor(jobs) as ex:
+        for key_, rec in ex.map(simulate_one, todo):
+            sweep[key_] = {"mrays_per_s": rec["mrays_per_s"], "validated": rec["validated"]}
+            print(f"{key_:34s} {rec['mrays_per_s']:9.1f} Mrays/s with {knobs}", flush=True)
+    res = json.loads(Path(out).read_text())
+    res["branch_calibration"]["sweep"] = sweep
+    write_json_atomic(out, res)
+    return sweep
+
+
+def calibrate_branches(measured: str, out: str) -> dict:
+    """Fit taken_branch_latency to the GPU's inner-iteration cost of lat_loop_rolled (28 cycles per
+    VIADD-ISETP-BRA iteration: eight more trips per outer iteration against eight), then
+    divergent_branch_latency to its divergent launches; record both fits and what they do to the lone
+    warp of the traversal kernel (a what-if: no preset is changed)."""
+    meas = json.loads(Path(measured).read_text())
+    g = {v: meas["loop"][k]["cycles_per_outer_iteration"] for k, v in LOOP_PAIRS.items()}
+    slope = (g["uniform_base8"] - g["uniform"]) / LOOP_BASE
+    grid = {}
+    for t in TAKEN_GRID:
+        r = simulate_loop(None, t, 0)
+        grid[t] = (r["uniform_base8"]["cycles_per_outer_iteration"] - r["uniform"]["cycles_per_outer_iteration"]) / LOOP_BASE
+    taken = min(grid, key=lambda t: abs(grid[t] - slope))
+    dgrid = {}
+    for d in DIVERGENT_GRID:
+        r = simulate_loop(None, taken, d)
+        dgrid[d] = sum((r[k]["cycles_per_outer_iteration"] / g[k] - 1) ** 2 for k in ("divergent", "divergent_base8"))
+    divergent = min(dgrid, key=dgrid.get)
+    fitted = simulate_loop(None, taken, divergent)
+    res = json.loads(Path(out).read_text()) if Path(out).exists() else {}
+    single = simulate_single(measured, out, only_1x32=True, knobs={"taken_branch_latency": taken,
+                                                                  "divergent_branch_latency": divergent})
+    res = json.loads(Path(out).read_text())
+    res["branch_calibration"] = {
+        "gpu_inner_iteration": slope, "sim_inner_iteration_by_taken": grid, "taken_branch_latency": taken,
+        "divergent_fit_error_by_divergent": dgrid, "divergent_branch_latency": divergent,
+        "loop": {k: v["cycles_per_outer_iteration"] for k, v in fitted.items()},
+        "single": {c: {"kernel_ms": v["kernel_ms"]} for c, v in single.items()}}
+    res.pop("single_knobs_whatif", None)
+    write_json_atomic(out, res)
+    return res["branch_calibration"]
+
 
 
 def parse_single_profile(folder: str, measured: str) -> None:
@@ -444,6 +520,9 @@ def main(argv=None) -> int:
     p.add_argument("--cubin", default="gpu_kernels.cubin")
     p = sub.add_parser("simulate-loop")
     p.add_argument("out")
+    p = sub.add_parser("calibrate-branches")
+    p.add_argument("measured")
+    p.add_argument("out")
     p = sub.add_parser("parse-single-profile")
     p.add_argument("folder")
     p.add_argument("measured")
@@ -465,6 +544,9 @@ def main(argv=None) -> int:
         measure_loop(a.out, a.cubin)
     elif a.cmd == "simulate-loop":
         print(json.dumps(simulate_loop(a.out), indent=1))
+    elif a.cmd == "calibrate-branches":
+        print(json.dumps(calibrate_branches(a.measured, a.out), indent=1))
+        branch_sweep(a.measured, a.out)
     elif a.cmd == "parse-single-profile":
         parse_single_profile(a.folder, a.measured)
     elif a.cmd == "simulate-single":

@@ -206,3 +206,30 @@ def test_348_where_a_lone_warp_loses_its_cycles(occ):
     ratio = {bl: (meas["single"]["sibenik/1/persistent@1x32"]["kernel_ms"] - OS.LAUNCH_OVERHEAD_MS)
              / wi[bl]["sibenik/1/persistent@1x32"]["kernel_ms"] for bl in ("8", "12", "20")}
     assert ratio["8"] > ratio["12"] > ratio["20"] > 1.3 and ratio["20"] == pytest.approx(1.325, abs=0.01)
+
+
+def test_349_fitted_branch_costs_move_the_primary_ray_error_little(occ):
+    """calibrate-branches: taken_branch_latency 14 gives the twin of lat_loop_rolled the GPU's 28
+    cycles per inner iteration exactly (4 gives 18); divergent_branch_latency 20 then fits the divergent
+    launches within 1.2%. With both, the lone traversal warp's gap falls only from 1.57x to 1.48x, and on
+    the whole card the persistent kernel's error moves from +46% to +41% (Sibenik primary rays, 2 blocks
+    per SM), +28% to +30% (32 blocks), +19% to +15% (Conference, 32), -4% to -5% (Sibenik generation 3,
+    32): a what-if, the presets keep branch_latency alone."""
+    meas, sim = occ
+    cal = sim["branch_calibration"]
+    assert cal["gpu_inner_iteration"] == pytest.approx(28.0, abs=0.01)
+    assert (cal["taken_branch_latency"], cal["divergent_branch_latency"]) == (14, 20)
+    assert cal["sim_inner_iteration_by_taken"]["14"] == pytest.approx(28.0, abs=0.01)
+    for k in ("divergent", "divergent_base8"):
+        g = meas["loop"][f"lat_loop_rolled_{k}"]["cycles_per_outer_iteration"]
+        assert cal["loop"][k] / g - 1 == pytest.approx(0.0, abs=0.013), k
+    lone = (meas["single"]["sibenik/1/persistent@1x32"]["kernel_ms"] - OS.LAUNCH_OVERHEAD_MS) \
+        / cal["single"]["sibenik/1/persistent@1x32"]["kernel_ms"]
+    assert lone == pytest.approx(1.484, abs=0.005)
+    g = meas["configs"]
+    err = {c: v["mrays_per_s"] / g[c]["mrays_per_s"] - 1 for c, v in cal["sweep"].items()}
+    assert all(v["validated"] for v in cal["sweep"].values())
+    assert err["sibenik/1/persistent@2"] == pytest.approx(0.408, abs=0.005)
+    assert err["sibenik/1/persistent@32"] == pytest.approx(0.295, abs=0.005)
+    assert err["conference/1/persistent@32"] == pytest.approx(0.148, abs=0.005)
+    assert err["sibenik/3/persistent@32"] == pytest.approx(-0.050, abs=0.005)

@@ -627,3 +627,21 @@ extern "C" __global__ void lat_ldg32(const int* __restrict__ table, int iters, l
     if (threadIdx.x == 0) spans[blockIdx.x] = t1 - t0;
     if (j == 0x12345) sink[0] = 1;
 }
+
+// constant-bank loads (LDC), the kernels' in-loop reloads of their pointer parameters: a dependent chase
+// through a __constant__ table, every lane on the same index, after an untimed pass
+__constant__ int c_chase[256];
+extern "C" __global__ void lat_ldc(int iters, long long* spans, unsigned* sink)
+{
+    int j = 0;
+    for (int i = 0; i < 8 * iters; i++) j = c_chase[j];
+    __syncwarp();
+    long long t0 = clock64();
+    for (int i = 0; i < iters; i++) {
+        j = c_chase[j]; j = c_chase[j]; j = c_chase[j]; j = c_chase[j];
+        j = c_chase[j]; j = c_chase[j]; j = c_chase[j]; j = c_chase[j];
+    }
+    long long t1 = clock64();
+    if (threadIdx.x == 0) spans[blockIdx.x] = t1 - t0;
+    if (j == 0x12345) sink[0] = 1;
+}

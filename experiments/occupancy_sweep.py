@@ -16,6 +16,7 @@ throughput (high k).
     python experiments/occupancy_sweep.py measure-latency OUT                 # dependent-issue chains (device)
     python experiments/occupancy_sweep.py measure-loop OUT / simulate-loop OUT  # a loop, a taken branch per iteration
     python experiments/occupancy_sweep.py parse-single-profile DIR MEASURED  # gpu_single_warp_profile.sh's ncu output
+    python experiments/occupancy_sweep.py ldc-whatif MEASURED SIMULATED  # the port's in-loop LDC, as a program what-if
     python experiments/occupancy_sweep.py calibrate-branches MEASURED SIMULATED  # fit the branch knobs, then try
                         # them on the whole card at 2 and 32 blocks per SM (a what-if; no preset changes)
 
@@ -270,6 +271,19 @@ def measure_latency(out_path: str, cubin: str, iters: int = 4096) -> None:
             vals.append(float(spans.get()[0]) / (8 * (iters // 8)))
         lat[name] = float(np.median(vals[1:]))
         print(f"{name:16s} {lat[name]:6.2f} cycles per dependent load ({words} entries)", flush=True)
+    # constant-bank loads: a random cycle through the kernel's 256-entry __constant__ table
+    order = rng.permutation(256)
+    nxt = np.empty(256, np.int32)
+    nxt[order] = np.roll(order, -1)
+    ptr = gpu.mod.get_global("c_chase")
+    cp.ndarray((256,), cp.int32, ptr)[...] = cp.asarray(nxt)
+    vals = []
+    for _ in range(4):
+        gpu.f("lat_ldc")((1,), (32,), (np.int32(iters // 8), spans, sink))
+        cp.cuda.Device().synchronize()
+        vals.append(float(spans.get()[0]) / (8 * (iters // 8)))
+    lat["lat_ldc"] = float(np.median(vals[1:]))
+    print(f"{'lat_ldc':16s} {lat['lat_ldc']:6.2f} cycles per dependent constant load", flush=True)
     write_json_atomic(out_path, res)
 
 
@@ -359,6 +373,66 @@ def simulate_loop(out: str | None, taken: int = 0, divergent: int = 0) -> dict:
 LOOP_PAIRS = {"lat_loop_rolled_uniform": "uniform", "lat_loop_rolled_divergent": "divergent",
               "lat_loop_rolled_uniform_base8": "uniform_base8", "lat_loop_rolled_divergent_base8": "divergent_base8"}
 TAKEN_GRID, DIVERGENT_GRID = (8, 10, 12, 14, 16, 18), (8, 12, 16, 20, 24, 28)
+
+
+def ldc_whatif(measured: str, out: str, chain: int = 7) -> dict:
+    """What-if on the program, not the model: the CUDA port's inner step starts by reloading the node
+    pointer from the constant bank (LDC, 34 cycles measured) before its IMAD.WIDE, where the simulated
+    step's address is one imad. Stand-in: `chain` dependent `iadd t, t, 0` (4 cycles each) on the
+    pointer before the address; the lone warp's GPU / simulated time with and without it."""
+    import traversal_programs.depth_first as DF
+
+    orig_step = DF._inner_step
+
+    def step(b, r, nodes, n=0):
+        t = b.mov(nodes)
+        for _ in range(n):
+            b.iadd(t, 0, out=t)
+        return orig_step(b, r, t)
+
+    meas = json.loads(Path(measured).read_text())
+    res = {}
+    try:
+        for n in (0, chain):
+            DF._inner_step = (lambda b, r, nodes, n=n: step(b, r, nodes, n))
+            single = simulate_single_programs(meas)
+            res[str(n)] = {c: (meas["single"][c]["kernel_ms"] - LAUNCH_OVERHEAD_MS) / v for c, v in single.items()}
+    finally:
+        DF._inner_step = orig_step
+    full = json.loads(Path(out).read_text())
+    full["ldc_whatif"] = {"chain": chain, "gpu_over_sim_by_chain": res,
+                          "ldc_cycles_measured": meas["latency"].get("lat_ldc")}
+    write_json_atomic(out, full)
+    return full["ldc_whatif"]
+
+
+def simulate_single_programs(meas: dict) -> dict:
+    """Simulated ms of the 1x32 lone-warp launches with the programs as depth_first builds them now."""
+    from simt_sim.config import preset
+    from traversal_programs import depth_first as DF
+    from traversal_programs.study import check_hits, prepare
+
+    out = {}
+    for c, m in meas["single"].items():
+        if not c.endswith("@1x32"):
+            continue
+        scene, gen, kernel = c.split("@")[0].split("/")
+        work = prepare(scene, WIDTH, HEIGHT, 1, 1)
+        gr = work.rays(0, int(gen))
+        n = m["rays"]
+        prog = DF.build_kernel(kernel, two_operand_minmax=True)
+        dev = warm_device(preset("H100").with_(n_sm=1))
+        addrs = DF.upload_scene(dev, work.bvh)
+        args = dict(addrs, rays=dev.upload(gr.rays[:n]), results=dev.malloc(8 * n), n_rays=n,
+                    counter=dev.upload(np.zeros(1, np.uint32)))
+        st = dev.launch(prog, m["grid"], m["block"], args)
+        o = dev.download(args["results"], 2 * n, np.uint32).reshape(n, 2)
+        chk = hit_check(o[:, 0].view(np.float32).copy(), o[:, 1].view(np.int32).copy(), gr.reference.t[:n],
+                        gr.reference.tri[:n])
+        if not chk["validated"]:
+            raise RuntimeError(f"{c}: hits differ from the reference")
+        out[c] = st.time_s * 1e3
+    return out
 
 
 BRANCH_SWEEP = (("sibenik/1/persistent", 2), ("sibenik/1/persistent", 32), ("conference/1/persistent", 32),
@@ -520,6 +594,9 @@ def main(argv=None) -> int:
     p.add_argument("--cubin", default="gpu_kernels.cubin")
     p = sub.add_parser("simulate-loop")
     p.add_argument("out")
+    p = sub.add_parser("ldc-whatif")
+    p.add_argument("measured")
+    p.add_argument("out")
     p = sub.add_parser("calibrate-branches")
     p.add_argument("measured")
     p.add_argument("out")
@@ -544,6 +621,8 @@ def main(argv=None) -> int:
         measure_loop(a.out, a.cubin)
     elif a.cmd == "simulate-loop":
         print(json.dumps(simulate_loop(a.out), indent=1))
+    elif a.cmd == "ldc-whatif":
+        print(json.dumps(ldc_whatif(a.measured, a.out), indent=1))
     elif a.cmd == "calibrate-branches":
         print(json.dumps(calibrate_branches(a.measured, a.out), indent=1))
         branch_sweep(a.measured, a.out)

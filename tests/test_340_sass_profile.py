@@ -233,3 +233,17 @@ def test_349_fitted_branch_costs_move_the_primary_ray_error_little(occ):
     assert err["sibenik/1/persistent@32"] == pytest.approx(0.295, abs=0.005)
     assert err["conference/1/persistent@32"] == pytest.approx(0.148, abs=0.005)
     assert err["sibenik/3/persistent@32"] == pytest.approx(-0.050, abs=0.005)
+
+
+def test_350_the_ports_in_loop_pointer_reload_is_on_a_lone_warps_critical_path(occ):
+    """A dependent constant-bank load (LDC, the CUDA port's reload of its node pointer at the start of
+    every inner step, before the IMAD.WIDE of the node's address) takes 34 SM cycles on the H200.
+    Putting a 28-cycle stand-in (7 dependent iadds) on the simulated step's pointer narrows the lone
+    warp's gap on Sibenik's primary rays from 1.54x to 1.39x: a program difference, like the
+    instruction-class gaps, not a timing-model one."""
+    meas, sim = occ
+    assert meas["latency"]["lat_ldc"] == pytest.approx(34.0, abs=0.1)
+    w = sim["ldc_whatif"]["gpu_over_sim_by_chain"]
+    assert w["0"]["sibenik/1/persistent@1x32"] == pytest.approx(1.541, abs=0.005)
+    assert w["7"]["sibenik/1/persistent@1x32"] == pytest.approx(1.387, abs=0.005)
+    assert all(w["7"][c] < w["0"][c] for c in w["0"])

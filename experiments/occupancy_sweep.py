@@ -186,8 +186,6 @@ def simulate_single(measured: str, out: str, branch_latency: int | None = None, 
     """The same launches on one simulated H100 SM (one warp or one block; nothing else contends).
     branch_latency: a what-if value for the preset's (then the records go to `branch_latency_whatif`)."""
     from simt_sim.config import preset
-    from traversal_programs import depth_first as DF
-    from traversal_programs.study import prepare
 
     meas = json.loads(Path(measured).read_text())
     res = json.loads(Path(out).read_text()) if Path(out).exists() else {}
@@ -200,26 +198,12 @@ def simulate_single(measured: str, out: str, branch_latency: int | None = None, 
     for c, m in meas.get("single", {}).items():
         if only_1x32 and not c.endswith("@1x32"):
             continue
-        scene, gen, kernel = c.split("@")[0].split("/")
-        work = prepare(scene, WIDTH, HEIGHT, 1, 1)
-        gr = work.rays(0, int(gen))
-        n = m["rays"]
-        prog = DF.build_kernel(kernel, two_operand_minmax=True)
         cfg = preset("H100").with_(n_sm=1)
         if branch_latency is not None:
             cfg = cfg.with_(branch_latency=branch_latency)
         if knobs:
             cfg = cfg.with_(**knobs)
-        dev = warm_device(cfg)
-        addrs = DF.upload_scene(dev, work.bvh)
-        args = dict(addrs, rays=dev.upload(gr.rays[:n]), results=dev.malloc(8 * n), n_rays=n,
-                    counter=dev.upload(np.zeros(1, np.uint32)))
-        st = dev.launch(prog, m["grid"], m["block"], args)
-        out_ = dev.download(args["results"], 2 * n, np.uint32).reshape(n, 2)
-        chk = hit_check(out_[:, 0].view(np.float32).copy(), out_[:, 1].view(np.int32).copy(), gr.reference.t[:n],
-                        gr.reference.tri[:n])
-        if not chk["validated"]:
-            raise RuntimeError(f"{c}: simulated hits differ from the reference")
+        st, chk = _lone_warp_launch(c, m, cfg)
         states = {}
         for per_region in st.warp_states.values():
             for k_, v_ in per_region.items():
@@ -406,33 +390,36 @@ def ldc_whatif(measured: str, out: str, chain: int = 7) -> dict:
     return full["ldc_whatif"]
 
 
+def _lone_warp_launch(c: str, m: dict, cfg):
+    """One measured lone-warp launch `c` (record m: grid, block, rays) on a simulated config; returns
+    (KernelStats, hit check). The program is depth_first's as built now (what-ifs patch its builder)."""
+    from traversal_programs import depth_first as DF
+    from traversal_programs.study import prepare
+
+    scene, gen, kernel = c.split("@")[0].split("/")
+    work = prepare(scene, WIDTH, HEIGHT, 1, 1)
+    gr = work.rays(0, int(gen))
+    n = m["rays"]
+    prog = DF.build_kernel(kernel, two_operand_minmax=True)
+    dev = warm_device(cfg)
+    addrs = DF.upload_scene(dev, work.bvh)
+    args = dict(addrs, rays=dev.upload(gr.rays[:n]), results=dev.malloc(8 * n), n_rays=n,
+                counter=dev.upload(np.zeros(1, np.uint32)))
+    st = dev.launch(prog, m["grid"], m["block"], args)
+    o = dev.download(args["results"], 2 * n, np.uint32).reshape(n, 2)
+    chk = hit_check(o[:, 0].view(np.float32).copy(), o[:, 1].view(np.int32).copy(), gr.reference.t[:n],
+                    gr.reference.tri[:n])
+    if not chk["validated"]:
+        raise RuntimeError(f"{c}: simulated hits differ from the reference")
+    return st, chk
+
+
 def simulate_single_programs(meas: dict) -> dict:
     """Simulated ms of the 1x32 lone-warp launches with the programs as depth_first builds them now."""
     from simt_sim.config import preset
-    from traversal_programs import depth_first as DF
-    from traversal_programs.study import check_hits, prepare
 
-    out = {}
-    for c, m in meas["single"].items():
-        if not c.endswith("@1x32"):
-            continue
-        scene, gen, kernel = c.split("@")[0].split("/")
-        work = prepare(scene, WIDTH, HEIGHT, 1, 1)
-        gr = work.rays(0, int(gen))
-        n = m["rays"]
-        prog = DF.build_kernel(kernel, two_operand_minmax=True)
-        dev = warm_device(preset("H100").with_(n_sm=1))
-        addrs = DF.upload_scene(dev, work.bvh)
-        args = dict(addrs, rays=dev.upload(gr.rays[:n]), results=dev.malloc(8 * n), n_rays=n,
-                    counter=dev.upload(np.zeros(1, np.uint32)))
-        st = dev.launch(prog, m["grid"], m["block"], args)
-        o = dev.download(args["results"], 2 * n, np.uint32).reshape(n, 2)
-        chk = hit_check(o[:, 0].view(np.float32).copy(), o[:, 1].view(np.int32).copy(), gr.reference.t[:n],
-                        gr.reference.tri[:n])
-        if not chk["validated"]:
-            raise RuntimeError(f"{c}: hits differ from the reference")
-        out[c] = st.time_s * 1e3
-    return out
+    return {c: _lone_warp_launch(c, m, preset("H100").with_(n_sm=1))[0].time_s * 1e3
+            for c, m in meas["single"].items() if c.endswith("@1x32")}
 
 
 BRANCH_SWEEP = (("sibenik/1/persistent", 2), ("sibenik/1/persistent", 32), ("conference/1/persistent", 32),

@@ -47,6 +47,39 @@ REPEATS = 9
 LAUNCH_OVERHEAD_MS = 0.0103  # the CUDA events' launch overhead per launch (median of 66 profiled configurations)
 
 
+def _event_ms(cp, launch, reset, repeats: int = REPEATS) -> tuple[float, list]:
+    """CUDA-event times (ms) of repeats + 1 launches, reset() before each; the median of all but the
+    first (which warms L2 and the instruction cache), and those times."""
+    times = []
+    for _ in range(repeats + 1):
+        reset()
+        a, b = cp.cuda.Event(), cp.cuda.Event()
+        a.record()
+        launch()
+        b.record()
+        b.synchronize()
+        times.append(cp.cuda.get_elapsed_time(a, b))
+    return float(np.median(times[1:])), times[1:]
+
+
+def _span_cycles(gpu, name: str, args: tuple, spans, runs: int = 4) -> float:
+    """The median clock64 span (SM cycles) of one warp's launches of `name`, all but the first run."""
+    vals = []
+    for _ in range(runs):
+        gpu.f(name)((1,), (32,), args)
+        gpu.cp.cuda.Device().synchronize()
+        vals.append(float(spans.get()[0]))
+    return float(np.median(vals[1:]))
+
+
+def _random_cycle(rng, n: int) -> np.ndarray:
+    """next[i] for one random cycle through all n entries (a pointer chase that visits each once)."""
+    order = rng.permutation(n)
+    nxt = np.empty(n, np.int32)
+    nxt[order] = np.roll(order, -1)
+    return nxt
+
+
 def measure(data_dir: str, out_path: str, cubin: str) -> None:
     import cupy as cp
 
@@ -69,22 +102,13 @@ def measure(data_dir: str, out_path: str, cubin: str) -> None:
             counters = cp.zeros(4, cp.uint64)
             for k in LEVELS:
                 grid = gpu.n_sm * k
-                times = []
-                for _ in range(REPEATS + 1):
-                    ray_counter.fill(0)
-                    results.fill(-7)
-                    a, b = cp.cuda.Event(), cp.cuda.Event()
-                    a.record()
-                    gpu.f(KERNEL)((grid,), (BLOCK,), (rays, gpu.nodes, gpu.tris, gpu.tri_index, results, np.int32(n),
-                                                      ray_counter, counters))
-                    b.record()
-                    b.synchronize()
-                    times.append(cp.cuda.get_elapsed_time(a, b))
+                ms, times = _event_ms(cp, lambda: gpu.f(KERNEL)((grid,), (BLOCK,), (
+                    rays, gpu.nodes, gpu.tris, gpu.tri_index, results, np.int32(n), ray_counter, counters)),
+                    lambda: (ray_counter.fill(0), results.fill(-7)))
                 r = results.get()
                 chk = hit_check(r[:, 0].view(np.float32), r[:, 1], d[f"ref_t{g}"], d[f"ref_tri{g}"])
-                ms = float(np.median(times[1:]))
                 res["configs"][f"{key(s, g, KERNEL)}@{k}"] = {
-                    "blocks_per_sm": k, "grid": grid, "rays": n, "kernel_ms": ms, "kernel_ms_all": times[1:],
+                    "blocks_per_sm": k, "grid": grid, "rays": n, "kernel_ms": ms, "kernel_ms_all": times,
                     "mrays_per_s": n / (ms / 1e3) / 1e6, **chk}
                 print(f"{s}/{g} k={k:2d}: {n / ms / 1e3:8.1f} Mrays/s  valid {chk['validated']}", flush=True)
                 write_json_atomic(out_path, res)
@@ -162,21 +186,13 @@ def measure_single(data_dir: str, out_path: str, cubin: str) -> None:
             rays, results = cp.asarray(rays_np), cp.empty((n, 2), cp.int32)
             ray_counter, counters = cp.zeros(1, cp.int32), cp.zeros(4, cp.uint64)
             for grid, block in SINGLE_SHAPES:
-                times = []
-                for _ in range(REPEATS + 1):
-                    ray_counter.fill(0)
-                    a, b = cp.cuda.Event(), cp.cuda.Event()
-                    a.record()
-                    gpu.f(KERNEL)((grid,), (block,), (rays, gpu.nodes, gpu.tris, gpu.tri_index, results, np.int32(n),
-                                                      ray_counter, counters))
-                    b.record()
-                    b.synchronize()
-                    times.append(cp.cuda.get_elapsed_time(a, b))
+                ms, times = _event_ms(cp, lambda: gpu.f(KERNEL)((grid,), (block,), (
+                    rays, gpu.nodes, gpu.tris, gpu.tri_index, results, np.int32(n), ray_counter, counters)),
+                    lambda: ray_counter.fill(0))
                 r = results.get()
                 chk = hit_check(r[:, 0].view(np.float32), r[:, 1], d[f"ref_t{g}"][:n], d[f"ref_tri{g}"][:n])
-                ms = float(np.median(times[1:]))
                 single[f"{key(s, g, KERNEL)}@{grid}x{block}"] = {"grid": grid, "block": block, "rays": n, "kernel_ms": ms,
-                                                                 "kernel_ms_all": times[1:], **chk}
+                                                                 "kernel_ms_all": times, **chk}
                 print(f"{s}/{g} {grid}x{block}: {ms * 1e3:8.1f} us  valid {chk['validated']}", flush=True)
     write_json_atomic(out_path, res)
 
@@ -189,8 +205,8 @@ def simulate_single(measured: str, out: str, branch_latency: int | None = None, 
 
     meas = json.loads(Path(measured).read_text())
     res = json.loads(Path(out).read_text()) if Path(out).exists() else {}
-    if knobs:
-        single = res.setdefault("single_knobs_whatif", {})
+    if knobs:  # a what-if: returned, not written
+        single = {}
     elif branch_latency is None:
         single = res.setdefault("single", {})
     else:
@@ -211,7 +227,8 @@ def simulate_single(measured: str, out: str, branch_latency: int | None = None, 
         single[c] = {"cycles": st.cycles, "time_s": st.time_s, "kernel_ms": st.time_s * 1e3,
                      "warp_insts": st.total("warp_insts"), "warp_states": states, **chk}
         print(f"{c}: {st.cycles} cycles, {st.time_s * 1e6:.1f} us (GPU {m['kernel_ms'] * 1e3:.1f} us)", flush=True)
-        write_json_atomic(out, res)
+        if not knobs:
+            write_json_atomic(out, res)
     return single
 
 
@@ -229,44 +246,22 @@ def measure_latency(out_path: str, cubin: str, iters: int = 4096) -> None:
     lat = res.setdefault("latency", {})
     res["latency_device"] = gpu.props["name"].decode()
     spans, sink = cp.zeros(1, cp.int64), cp.zeros(1, cp.uint32)
-    for name, per in LATENCY_KERNELS.items():
-        vals = []
-        for _ in range(4):  # the first warms the instruction cache
-            gpu.f(name)((1,), (32,), (np.int32(iters), spans, sink))
-            cp.cuda.Device().synchronize()
-            vals.append(float(spans.get()[0]) / (per * iters))
-        lat[name] = float(np.median(vals[1:]))
+    for name, per in LATENCY_KERNELS.items():  # the first run warms the instruction cache
+        lat[name] = _span_cycles(gpu, name, (np.int32(iters), spans, sink), spans) / (per * iters)
         print(f"{name:16s} {lat[name]:6.2f} cycles per dependent operation", flush=True)
     # broadcast loads (every lane the same address) through the read-only path: a random cycle over a
     # 32 KB table (2 K int4 or 8 K int entries), warmed inside each launch by a first untimed chase (a
     # launch starts with its L1 invalidated): L1 hits
     rng = np.random.default_rng(1)
     for name, words, stride in (("lat_ldg128", 1 << 11, 4), ("lat_ldg32", 1 << 13, 1)):
-        order = rng.permutation(words)
-        nxt = np.empty(words, np.int32)
-        nxt[order] = np.roll(order, -1)
         table = np.zeros((words, stride), np.int32)
-        table[:, 0] = nxt
+        table[:, 0] = _random_cycle(rng, words)
         dt = cp.asarray(table.ravel())
-        vals = []
-        for _ in range(4):
-            gpu.f(name)((1,), (32,), (dt, np.int32(iters // 8), spans, sink))
-            cp.cuda.Device().synchronize()
-            vals.append(float(spans.get()[0]) / (8 * (iters // 8)))
-        lat[name] = float(np.median(vals[1:]))
+        lat[name] = _span_cycles(gpu, name, (dt, np.int32(iters // 8), spans, sink), spans) / (8 * (iters // 8))
         print(f"{name:16s} {lat[name]:6.2f} cycles per dependent load ({words} entries)", flush=True)
     # constant-bank loads: a random cycle through the kernel's 256-entry __constant__ table
-    order = rng.permutation(256)
-    nxt = np.empty(256, np.int32)
-    nxt[order] = np.roll(order, -1)
-    ptr = gpu.mod.get_global("c_chase")
-    cp.ndarray((256,), cp.int32, ptr)[...] = cp.asarray(nxt)
-    vals = []
-    for _ in range(4):
-        gpu.f("lat_ldc")((1,), (32,), (np.int32(iters // 8), spans, sink))
-        cp.cuda.Device().synchronize()
-        vals.append(float(spans.get()[0]) / (8 * (iters // 8)))
-    lat["lat_ldc"] = float(np.median(vals[1:]))
+    cp.ndarray((256,), cp.int32, gpu.mod.get_global("c_chase"))[...] = cp.asarray(_random_cycle(rng, 256))
+    lat["lat_ldc"] = _span_cycles(gpu, "lat_ldc", (np.int32(iters // 8), spans, sink), spans) / (8 * (iters // 8))
     print(f"{'lat_ldc':16s} {lat['lat_ldc']:6.2f} cycles per dependent constant load", flush=True)
     write_json_atomic(out_path, res)
 
@@ -297,12 +292,8 @@ def measure_loop(out_path: str, cubin: str) -> None:
         for uniform in (1, 0):
             cyc = {}
             for iters in LOOP_ITERS:
-                vals = []
-                for _ in range(4):
-                    gpu.f(kernel)((1,), (32,), (np.int32(iters), np.int32(uniform), spans, sink, np.int32(base)))
-                    cp.cuda.Device().synchronize()
-                    vals.append(float(spans.get()[0]))
-                cyc[iters] = float(np.median(vals[1:]))
+                cyc[iters] = _span_cycles(gpu, kernel, (np.int32(iters), np.int32(uniform), spans, sink, np.int32(base)),
+                                          spans)
             per = (cyc[LOOP_ITERS[1]] - cyc[LOOP_ITERS[0]]) / (LOOP_ITERS[1] - LOOP_ITERS[0])
             name = f"{kernel}_{'uniform' if uniform else 'divergent'}" + (f"_base{base}" if base else "")
             loop[name] = {"spans": cyc, "cycles_per_outer_iteration": per}
@@ -464,7 +455,6 @@ def calibrate_branches(measured: str, out: str) -> dict:
         dgrid[d] = sum((r[k]["cycles_per_outer_iteration"] / g[k] - 1) ** 2 for k in ("divergent", "divergent_base8"))
     divergent = min(dgrid, key=dgrid.get)
     fitted = simulate_loop(None, taken, divergent)
-    res = json.loads(Path(out).read_text()) if Path(out).exists() else {}
     single = simulate_single(measured, out, only_1x32=True, knobs={"taken_branch_latency": taken,
                                                                   "divergent_branch_latency": divergent})
     res = json.loads(Path(out).read_text())
@@ -473,7 +463,6 @@ def calibrate_branches(measured: str, out: str) -> dict:
         "divergent_fit_error_by_divergent": dgrid, "divergent_branch_latency": divergent,
         "loop": {k: v["cycles_per_outer_iteration"] for k, v in fitted.items()},
         "single": {c: {"kernel_ms": v["kernel_ms"]} for c, v in single.items()}}
-    res.pop("single_knobs_whatif", None)
     write_json_atomic(out, res)
     return res["branch_calibration"]
 

@@ -988,6 +988,11 @@ def compare(measured: dict, ncu: dict, simulated: dict, n_sm=COMPARED_SMS) -> di
             # the simulator's speed had it executed the GPU's SASS instruction count at its own rate:
             # separates the timing model from the programs' instruction counts (builder vs nvcc)
             r["speed_error_per_instruction"] = sm["mrays_per_s"] * sm["warp_insts"] / m["warp_insts"] / m["mrays_per_s"] - 1
+            if m.get("mrays_per_s_kernel_time"):
+                # both corrections: the GPU's instruction count over ncu's kernel duration, i.e. the
+                # simulated against the measured time per SASS instruction; what is left is the timing model's
+                r["speed_error_per_instruction_kernel_time"] = (sm["mrays_per_s"] * sm["warp_insts"] / m["warp_insts"]
+                                                                / m["mrays_per_s_kernel_time"] - 1)
             # limiter verdicts: ncu's SM vs memory throughput (% of peak); the simulator's issue-slot
             # use vs its busiest memory level
             r["limiter_measured"] = "compute" if m["sm_throughput_pct"] >= m["memory_throughput_pct"] else "memory"
@@ -1033,6 +1038,14 @@ def compare(measured: dict, ncu: dict, simulated: dict, n_sm=COMPARED_SMS) -> di
         per_inst = [r["speed_error_per_instruction"] for r in rows if "speed_error_per_instruction" in r]
         summary["within_15pct_per_instruction"] = sum(abs(e) <= 0.15 for e in per_inst)
         summary["per_instruction_compared"] = len(per_inst)
+        both = {}
+        for g in GENERATIONS:
+            e = [r["speed_error_per_instruction_kernel_time"] for r in rows
+                 if r["generation"] == g and "speed_error_per_instruction_kernel_time" in r]
+            if e:
+                both[g] = {"within_15pct": sum(abs(x) <= 0.15 for x in e), "configs": len(e),
+                           "median": float(np.median(e)), "min": float(min(e)), "max": float(max(e))}
+        summary["per_instruction_kernel_time_by_generation"] = both
         by_gen = {}
         for g in GENERATIONS:
             e = [r["speed_error"] for r in rows if r["generation"] == g]
@@ -1107,7 +1120,12 @@ def report_markdown(measured: dict, ncu: dict, simulated: dict, n_sm=COMPARED_SM
            f"the events add {s['median_event_overhead_us_per_launch']:.1f} us per launch, median) |",
            f"| (speed at the GPU's SASS instruction count) within 15% | {s['within_15pct_per_instruction']} of "
            f"{s['per_instruction_compared']} (median {per_inst:+.0%}; the GPU executes {ratio:.2f}x the "
-           "simulated warp instructions, median) |", "",
+           "simulated warp instructions, median) |",
+           "| (both: speed at the GPU's SASS instruction count over ncu's kernel duration, i.e. time per "
+           "instruction) within 15% | " + "; ".join(
+               f"generation {g}: {v['within_15pct']} of {v['configs']} (median {v['median']:+.0%}, "
+               f"{v['min']:+.0%} to {v['max']:+.0%})"
+               for g, v in s["per_instruction_kernel_time_by_generation"].items()) + " |", "",
            "| scene / generation | fastest measured | fastest simulated | Spearman rank correlation |",
            "|---|---|---|---:|"]
     for k, v in s["ranking"].items():

@@ -119,6 +119,15 @@ def test_334_table_and_summary_recomputed(cmp):
     # instructions hide behind its L1
     err = {r["config"]: r["speed_error"] for r in cmp["rows"]}
     assert all(e > 0.14 for k, e in err.items() if k.split("/")[1] == "1")
+    # both corrections (the GPU's instruction count, ncu's kernel duration) leave the time per SASS
+    # instruction: sibenik/1/while_while 7224 Mrays/s x 74.88 M / 81.79 M warp instructions = 6613
+    # against 6032 Mrays/s over the kernel duration: +9.6%. Primary rays then agree within 15% in 20 of
+    # 22 profiled configurations; the memory-bound generations come out slow (the GPU's extra
+    # instructions hide behind its L1 stalls, so this measure overstates their work)
+    assert row["speed_error_per_instruction_kernel_time"] == pytest.approx(0.0964, abs=5e-4)
+    both = s["per_instruction_kernel_time_by_generation"]
+    assert [(v["within_15pct"], v["configs"]) for v in both.values()] == [(20, 22), (14, 22), (9, 22)]
+    assert both[1]["median"] == pytest.approx(0.097, abs=5e-4) and both[3]["median"] == pytest.approx(-0.176, abs=5e-4)
     slower = sorted(k for k, e in err.items() if e <= 0)
     assert len(slower) == 17 and all(k.startswith(("sibenik/2/", "sibenik/3/")) for k in slower)
     assert min(err.values()) == pytest.approx(-0.162, abs=5e-4)  # sibenik/3/if_if

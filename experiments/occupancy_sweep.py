@@ -512,6 +512,144 @@ def single_breakdown(meas: dict, sim: dict) -> dict:
     return out
 
 
+# The persistent kernel's traversal and intersection loops in its sm_90 SASS (gpu_kernels.cu as the device
+# compiled it for the lone-warp profiles), as offsets from the kernel's first instruction: [start, end).
+# The rest (ray fetch, setup, reciprocals, the outer loop, the result store) is "fetch / other". Each
+# boundary's mnemonic is checked, so that a recompiled port with another layout fails loudly.
+PERSISTENT_SASS_REGIONS = (("traversal", 0x760, 0xbe0), ("intersection", 0xbe0, 0x10d0))
+PERSISTENT_SASS_MARKS = {0x760: "ISETP.GT.U32.AND", 0x790: "LDC.64", 0xbe0: "ISETP.GT.AND", 0x10d0: "ISETP.NE.AND"}
+PERSISTENT_STEP_HEAD = 0x790  # the inner step's first instruction: its executions are the warp's steps
+
+
+def sass_source_rows(path) -> list[tuple[int, int, float, str]]:
+    """ncu's source page (--page source --csv --print-source sass) of one kernel: (offset from the
+    first instruction, warp executions, warp-state samples, SASS text) per instruction, each once."""
+    import csv
+
+    rows = list(csv.reader(open(path, newline="")))
+    h = rows[1]
+    ia, isrc, iex, ism = (h.index(c) for c in ("Address", "Source", "Instructions Executed",
+                                               "Warp Stall Sampling (All Samples)"))
+    seen = {}
+    for r in rows[2:]:
+        if len(r) > iex and r[iex].strip().isdigit() and r[ia] not in seen:
+            seen[r[ia]] = (int(r[iex]), float(r[ism] or 0), r[isrc].strip())
+    base = min(int(a, 16) for a in seen)
+    return sorted((int(a, 16) - base, e, smp, txt) for a, (e, smp, txt) in seen.items())
+
+
+def raw_metric(path, name: str) -> float:
+    """One metric of ncu's raw page (--page raw --csv --print-units base) of a one-launch report."""
+    import csv
+
+    rows = list(csv.reader(open(path, newline="")))
+    start = next(i for i, r in enumerate(rows) if r and r[0] == "ID")
+    return float(dict(zip(rows[start], rows[start + 2]))[name].replace(",", ""))
+
+
+def gpu_region_cycles(rows, warp_cycles: float) -> dict:
+    """The lone warp's cycles per region on the GPU: each region's share of the warp-state samples
+    times the launch's warp cycles (smsp__warps_active); its instructions and its steps."""
+    by_off = {o: (e, smp, txt) for o, e, smp, txt in rows}
+    for off, mnem in PERSISTENT_SASS_MARKS.items():
+        if off not in by_off or mnem not in by_off[off][2]:
+            raise RuntimeError(f"SASS offset {off:#x}: expected {mnem}, found {by_off.get(off, (0, 0, 'nothing'))[2]!r}"
+                               " (the port was compiled differently: update PERSISTENT_SASS_REGIONS)")
+    total = sum(smp for _, _, smp, _ in rows)
+    out = {}
+    for name, lo, hi in PERSISTENT_SASS_REGIONS:
+        sel = [(e, smp) for o, e, smp, _ in rows if lo <= o < hi]
+        out[name] = {"samples": sum(smp for _, smp in sel), "warp_insts": sum(e for e, _ in sel)}
+    rest = [(e, smp) for o, e, smp, _ in rows if not any(lo <= o < hi for _, lo, hi in PERSISTENT_SASS_REGIONS)]
+    out["fetch / other"] = {"samples": sum(smp for _, smp in rest), "warp_insts": sum(e for e, _ in rest)}
+    for v in out.values():
+        v["cycles"] = v["samples"] / total * warp_cycles
+    steps = by_off[PERSISTENT_STEP_HEAD][0]
+    lo, hi = PERSISTENT_SASS_REGIONS[0][1:]
+    # the traversal loop instruction by instruction: executions and cycles per inner step
+    step = [[o, txt, e, smp / total * warp_cycles / steps] for o, e, smp, txt in rows if lo <= o < hi]
+    return {"regions": out, "samples": total, "steps": steps, "warp_cycles": warp_cycles, "traversal_loop": step}
+
+
+def sim_region_cycles(st, prog) -> dict:
+    """The simulated lone warp's cycles per region (st.per_pc's warp_cycles summed over each region's
+    instructions), its instructions and its steps (executions of the traversal's first node load)."""
+    from simt_sim import isa
+
+    names = {"fetch": "fetch / other", "other": "fetch / other"}
+    out = {}
+    loop = []
+    for pc, ins in enumerate(prog.instructions()):
+        if prog.regions[ins.region] == "traversal":
+            loop.append([pc, isa.disassemble_one(ins), int(st.per_pc["warp_insts"][pc]),
+                         int(st.per_pc["warp_cycles"][pc])])
+        r = names.get(prog.regions[ins.region], prog.regions[ins.region])
+        v = out.setdefault(r, {"cycles": 0, "warp_insts": 0})
+        v["cycles"] += int(st.per_pc["warp_cycles"][pc])
+        v["warp_insts"] += int(st.per_pc["warp_insts"][pc])
+    head = next(pc for pc, ins in enumerate(prog.instructions())
+                if prog.regions[ins.region] == "traversal" and ins.op.startswith("ld.ro") and ins.imm == 0)
+    steps = int(st.per_pc["warp_insts"][head])
+    for row in loop:
+        row[3] /= steps
+    return {"regions": out, "steps": steps, "warp_cycles": int(sum(st.per_pc["warp_cycles"])), "cycles": st.cycles,
+            "traversal_loop": loop}
+
+
+def lone_warp_regions(measured: str, tgz: str, out: str) -> dict:
+    """Where one warp's time goes, by program region, on the GPU (ncu's per-instruction warp-state
+    samples of experiments/gpu_single_warp_profile.sh, in `tgz`, scaled to the profiled launch's warp
+    cycles) and in the simulator (per-instruction warp cycles of the same launch): cycles per region,
+    per inner step and per instruction."""
+    import tarfile
+    import tempfile
+
+    from simt_sim.config import preset
+    from traversal_programs import depth_first as DF
+
+    meas = json.loads(Path(measured).read_text())
+    res = {"source": Path(tgz).name, "configs": {}}
+    prog = DF.build_kernel(KERNEL, two_operand_minmax=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        with tarfile.open(tgz) as tf:
+            tf.extractall(tmp, filter="data")
+        for csv_path in sorted(Path(tmp).rglob("src_*.csv")):
+            scene, gen = csv_path.stem[len("src_"):].rsplit("_", 1)
+            c = f"{scene}/{gen}/{KERNEL}@1x32"
+            gpu = gpu_region_cycles(sass_source_rows(csv_path), raw_metric(csv_path.with_name(f"raw_{scene}_{gen}.csv"),
+                                                                           "smsp__warps_active.sum"))
+            st, chk = _lone_warp_launch(c, meas["single"][c], preset("H100").with_(n_sm=1))
+            sim = sim_region_cycles(st, prog)
+            if sim["steps"] != gpu["steps"]:
+                raise RuntimeError(f"{c}: {sim['steps']} simulated inner steps against the GPU's {gpu['steps']}")
+            res["configs"][c] = {"gpu": gpu, "sim": sim, "validated": chk["validated"]}
+            print(f"{c}: " + ", ".join(
+                f"{r} {gpu['regions'][r]['cycles'] / sim['regions'][r]['cycles']:.2f}x"
+                for r in gpu["regions"] if sim["regions"].get(r, {}).get("cycles")), flush=True)
+    write_json_atomic(out, res)
+    return res
+
+
+REGION_ORDER = ("traversal", "intersection", "fetch / other")
+LONE_DOC_BEGIN, LONE_DOC_END = "<!-- lone-warp-regions:begin -->", "<!-- lone-warp-regions:end -->"
+
+
+def region_table(res: dict) -> str:
+    """Markdown: the lone warp's cycles per region, GPU against simulator."""
+    lines = ["| launch | region | GPU cycles | sim cycles | GPU / sim | GPU insts / sim insts | cycles per step GPU / sim |",
+             "|---|---|---:|---:|---:|---:|---:|"]
+    for c, v in res["configs"].items():
+        g, s = v["gpu"], v["sim"]
+        for r in REGION_ORDER:
+            gr, sr = g["regions"][r], s["regions"][r]
+            per_step = (f"{gr['cycles'] / g['steps']:.1f} / {sr['cycles'] / s['steps']:.1f}"
+                        if r == "traversal" else "")
+            lines.append(f"| {c.split('@')[0]} | {r} | {gr['cycles']:,.0f} ({gr['samples']:.0f} samples) | "
+                         f"{sr['cycles']:,} | {gr['cycles'] / sr['cycles']:.2f} | "
+                         f"{gr['warp_insts'] / sr['warp_insts']:.2f} | {per_step} |")
+    return "\n".join(lines)
+
+
 def compare(meas: dict, sim: dict) -> list[dict]:
     rows = []
     for c, m in meas["configs"].items():
@@ -583,6 +721,10 @@ def main(argv=None) -> int:
     p.add_argument("measured")
     p.add_argument("out")
     p.add_argument("--branch-latency", type=int, nargs="*", help="what-if values of the preset's branch_latency")
+    p = sub.add_parser("lone-warp-regions")
+    p.add_argument("measured")
+    p.add_argument("tgz")
+    p.add_argument("out")
     p = sub.add_parser("report")
     p.add_argument("measured")
     p.add_argument("simulated")
@@ -612,6 +754,8 @@ def main(argv=None) -> int:
             simulate_single(a.measured, a.out)
     elif a.cmd == "simulate":
         simulate(a.measured, a.out, a.jobs)
+    elif a.cmd == "lone-warp-regions":
+        print(region_table(lone_warp_regions(a.measured, a.tgz, a.out)))
     else:
         print(report(a.measured, a.simulated))
     return 0

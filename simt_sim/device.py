@@ -266,7 +266,8 @@ class Device:
                         np.zeros((n_slots, program.n_regs), np.int64), np.zeros((n_slots, program.n_regs), np.uint8),
                         np.zeros((n_slots, program.n_preds), np.int64), stack[:, :, 0],
                         stack[:, :, 1], stack_u32[:, :, 4],
-                        scal[:, 0], scal[:, 1], scal[:, 2], scal[:, 3], scal[:, 4], scal[:, 5], scal[:, 6])
+                        scal[:, 0], scal[:, 1], scal[:, 2], scal[:, 3], scal[:, 4], scal[:, 5], scal[:, 6],
+                        scal[:, 7])
         n_bslots = n_sm * bps
         blocks = S.Blocks(*(np.zeros(n_bslots, np.int64) for _ in range(4)))
         n_q = n_sm * NS
@@ -299,7 +300,7 @@ class Device:
                           np.zeros((n_regions, E.N_WARP_STATES), np.int64), np.zeros(E.N_SCHED_STATES, np.int64),
                           np.zeros(M.N_MEM_COUNTERS, np.int64), np.zeros(M.N_MEM_FCOUNTERS, np.float64),
                           np.zeros(E.N_GCTR, np.int64), np.zeros((grid * wpb if keep_per_warp else 0, 2), np.int64),
-                          np.zeros((len(code), 2), np.int64), np.zeros(8, np.int64), np.zeros(S.N_LOOP, np.int64),
+                          np.zeros((len(code), 3), np.int64), np.zeros(8, np.int64), np.zeros(S.N_LOOP, np.int64),
                           np.zeros(1, np.float64))
         scr = S.new_scratch(W // NS)
 

@@ -102,6 +102,7 @@ def launch_block(sm, j, ctaid, cycle, icfg, warps, blocks, sch, gctr, age_counte
         warps.block[g] = bslot
         warps.age[g] = age_counter + k
         warps.ready[g] = cycle
+        warps.last_issue[g] = cycle
         warps.wait[g] = 0
         warps.inner[g] = 0
         for r in range(regs_u.shape[1]):
@@ -814,6 +815,11 @@ def issue_instruction(g, sm, s, q, cycle, n_issue_this, sample, timing, stamp, p
     ctrs.hist[region, nact] += 1
     ctrs.pc_ctr[pc, 0] += 1  # per-instruction profile (warp and thread executions)
     ctrs.pc_ctr[pc, 1] += nact
+    if timing:
+        # ... and the warp's cycles at this pc: from its previous issue (or its launch) to this one,
+        # what ncu's per-instruction warp-state samples estimate (every reason together)
+        ctrs.pc_ctr[pc, 2] += cycle - warps.last_issue[g]
+        warps.last_issue[g] = cycle
     if ctrs.warp_ctr.shape[0] > 0:  # per-warp profile (keep_per_warp)
         WPB = icfg[K.IC_WARPS_PER_BLOCK]
         gw = blocks.ctaid[warps.block[g]] * WPB + (g % icfg[K.IC_MAX_WARPS]) % WPB

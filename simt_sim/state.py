@@ -27,7 +27,7 @@ import numpy as np
 
 Prog = namedtuple("Prog", "code dep_regs dep_preds op_unit op_lat op_kind can_miss region params")
 Warps = namedtuple("Warps", "regs_u regs_f preds reg_ready reg_mem pred_ready st_pc st_rpc st_mask st_top "
-                            "state block age ready wait inner")
+                            "state block age ready wait inner last_issue")
 Blocks = namedtuple("Blocks", "state ctaid live bar")
 Scheds = namedtuple("Scheds", "busy last unit_free vec since next sample_at wait_reason wait_since inner_count "
                               "sm_next sm_live age_order age_count")

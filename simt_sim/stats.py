@@ -57,7 +57,7 @@ class KernelStats:
     config: dict
     engine: dict = field(default_factory=dict)  # steps, skipped cycles, dual issues, wall time
     per_warp: dict | None = None  # {"warp_insts": [...], "active_lanes": [...]} by global warp id (not in JSON)
-    per_pc: dict | None = None  # {"warp_insts": [...], "thread_insts": [...]} per instruction (not in JSON)
+    per_pc: dict | None = None  # {"warp_insts", "thread_insts", "warp_cycles"}: arrays per instruction (not in JSON)
 
     # -- aggregates ---------------------------------------------------------------------------------------
     def total(self, counter: str) -> int:
@@ -182,7 +182,8 @@ class KernelStats:
             per_warp = {"warp_insts": warp_ctr[:, 0].copy(), "active_lanes": warp_ctr[:, 1].copy()}
         per_pc = None
         if pc_ctr is not None:
-            per_pc = {"warp_insts": pc_ctr[:, 0].copy(), "thread_insts": pc_ctr[:, 1].copy()}
+            per_pc = {"warp_insts": pc_ctr[:, 0].copy(), "thread_insts": pc_ctr[:, 1].copy(),
+                      "warp_cycles": pc_ctr[:, 2].copy()}
         return cls(kernel=kernel, gpu=gpu, timing=timing, grid=grid, block=block, cycles=int(cycles),
                    core_mhz=core_mhz, regions=list(regions), counters=counters, active_lane_histogram=hists,
                    warp_states=states, scheduler_states=sched, memory=memory, occupancy=occupancy, config=config,

@@ -161,7 +161,8 @@ def run_on(backend, program, grid=1, block=32, inputs=None, out_words=0, args=No
     st = dev.launch(program, grid, block, params)
     run = BackendRun(backend, dev.mem_u32.copy(), addrs, st.architectural(),
                      {r: c["shared_requests"] for r, c in st.counters.items()}, st.active_lane_histogram,
-                     {k: [int(x) for x in v] for k, v in st.per_pc.items()}, gold.local_base if not
+                     # the execution counts (warp_cycles is timing, which the golden model has not)
+                     {k: [int(x) for x in st.per_pc[k]] for k in ("warp_insts", "thread_insts")}, gold.local_base if not
                      isinstance(gold, Exception) else -1, st)
     if isinstance(gold, Exception):
         raise AssertionError(f"{backend}: the engine completed, the golden model raised {gold}")

@@ -295,3 +295,23 @@ def test_2315_taken_and_divergent_branch_latencies(lanes_taking, taken_extra, di
     assert _branch_clock_delta(lanes_taking, T1.with_(divergent_branch_latency=30)) - base == divergent_extra
     # 0 means branch_latency: the default machine is the one with both set to it
     assert _branch_clock_delta(lanes_taking, T1.with_(taken_branch_latency=4, divergent_branch_latency=4)) == base
+
+
+# ---- the per-instruction cycle profile ----------------------------------------------------------------------------
+def test_2316_per_instruction_warp_cycles():
+    """st.per_pc["warp_cycles"][pc]: each warp's cycles from its previous issue (or its launch) to its
+    issue of pc, summed over warps; what ncu's per-instruction warp-state samples estimate."""
+    prog = independent_adds(2, 1)  # iadd r0; iadd r0 (reads the first's result); exit
+    cfg = T1.with_(issue_interval=1)
+    # one warp: pc0 at cycle 0 (0 after its launch), pc1 waits the ALU latency: cycle 18 (18), exit at 19 (1)
+    st, _, _ = launch(prog, config=cfg)
+    assert list(st.per_pc["warp_cycles"]) == [0, 18, 1]
+    assert st.engine["last_issue_cycle"] == 19 == sum(st.per_pc["warp_cycles"])
+    # two warps on the one scheduler (GTO): w0 pc0 at 0, w1 pc0 at 1 (1 after launch), w0 pc1 at 18 (18),
+    # w0 exit at 19 (the greedy warp: 1), w1 pc1 at 20 (19 after its pc0), w1 exit at 21 (1):
+    # pc0 0 + 1, pc1 18 + 19, exit 1 + 1; the sum is the warps' last issues, 19 + 21
+    st, _, _ = launch(prog, block=64, config=cfg)
+    assert list(st.per_pc["warp_cycles"]) == [1, 37, 2]
+    # functional mode has no time: the column stays zero
+    st, _, _ = launch(prog, config=cfg, timing=False)
+    assert list(st.per_pc["warp_cycles"]) == [0, 0, 0] and list(st.per_pc["warp_insts"]) == [1, 1, 1]

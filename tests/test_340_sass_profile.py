@@ -247,3 +247,86 @@ def test_350_the_ports_in_loop_pointer_reload_is_on_a_lone_warps_critical_path(o
     assert w["0"]["sibenik/1/persistent@1x32"] == pytest.approx(1.541, abs=0.005)
     assert w["7"]["sibenik/1/persistent@1x32"] == pytest.approx(1.387, abs=0.005)
     assert all(w["7"][c] < w["0"][c] for c in w["0"])
+
+
+@pytest.fixture(scope="module")
+def lone():
+    return json.loads((RESULTS / "lone_warp_regions.json").read_text())
+
+
+def test_351_the_lone_warps_gap_is_in_the_traversal_step(lone):
+    """Where one warp's time goes, by region (occupancy_sweep.py lone-warp-regions): ncu's warp-state
+    samples per SASS instruction (one per 32 cycles, results/h100/ncu/single_warp_source_counters_
+    sampling32.tgz, the H100) against the simulator's per-instruction warp cycles of the same launch.
+    Sibenik's primary rays: 2821 inner steps on both sides; the GPU spends 303.1 cycles per step, the
+    simulator 187.5 (1.62x) for 1.11x the instructions (187,763 / 169,761 warp instructions)."""
+    c = lone["configs"]["sibenik/1/persistent@1x32"]
+    g, s = c["gpu"], c["sim"]
+    assert c["validated"] and g["steps"] == s["steps"] == 2821 and g["samples"] == 34186
+    assert g["regions"]["traversal"]["cycles"] / g["steps"] == pytest.approx(303.05, abs=0.01)
+    assert s["regions"]["traversal"]["cycles"] / s["steps"] == pytest.approx(187.48, abs=0.01)
+    assert (g["regions"]["traversal"]["warp_insts"], s["regions"]["traversal"]["warp_insts"]) == (187763, 169761)
+    # the regions partition the warp's cycles: the GPU's samples scale to its 1,093,947 warp cycles, the
+    # simulator's per-instruction cycles sum to its launch (705,317 cycles, the last issue one before)
+    assert g["warp_cycles"] == 1093947 and sum(v["cycles"] for v in g["regions"].values()) == pytest.approx(1093947)
+    assert sum(v["cycles"] for v in s["regions"].values()) == s["warp_cycles"] == s["cycles"] - 1 == 705316
+    # the traversal loop's instructions add up to the region
+    for side in (g, s):
+        assert sum(row[3] for row in side["traversal_loop"]) * side["steps"] == \
+            pytest.approx(side["regions"]["traversal"]["cycles"], rel=1e-9)
+    # itemized (cycles per step at the instruction that waits): the port's constant-bank reload of the
+    # node pointer (LDC 5.1, then IMAD.WIDE waiting for it 23.9); two L1 round trips, because nvcc
+    # loads the second child's box after computing the first's (first FFMA 43.6, the second box's 34.8);
+    # the back edge's compare and branch 27.0. The simulated step issues its four loads together:
+    # one round trip (its first ffma waits 32.4 after the last load)
+    gl = {row[0]: row[3] for row in g["traversal_loop"]}
+    assert (gl[0x790], gl[0x7b0]) == (pytest.approx(5.13, abs=0.01), pytest.approx(23.86, abs=0.01))
+    assert (gl[0x7f0], gl[0x8b0]) == (pytest.approx(43.62, abs=0.01), pytest.approx(34.80, abs=0.01))
+    assert gl[0xbb0] + gl[0xbc0] == pytest.approx(27.02, abs=0.01)
+    loads = [row for row in s["traversal_loop"] if row[1].startswith("ld.ro")]
+    assert len(loads) == 4 and s["traversal_loop"][s["traversal_loop"].index(loads[-1]) + 1][3] == \
+        pytest.approx(32.4, abs=0.05)
+    # intersection and the rest: smaller gaps (Sibenik primary 1.40x, generation 3 1.00x)
+    ratio = {k: v["gpu"]["regions"]["intersection"]["cycles"] / v["sim"]["regions"]["intersection"]["cycles"]
+             for k, v in lone["configs"].items()}
+    assert ratio["sibenik/1/persistent@1x32"] == pytest.approx(1.40, abs=0.01)
+    assert ratio["sibenik/3/persistent@1x32"] == pytest.approx(1.00, abs=0.01)
+
+
+def test_352_the_gpu_side_is_recomputed_from_the_committed_profile(lone, tmp_path):
+    """The GPU columns of lone_warp_regions.json follow from the committed ncu CSVs alone."""
+    import tarfile
+    with tarfile.open(RESULTS / "ncu" / lone["source"]) as tf:
+        tf.extractall(tmp_path, filter="data")
+    for c, v in lone["configs"].items():
+        scene, gen = c.split("/")[:2]
+        src = next(tmp_path.rglob(f"src_{scene}_{gen}.csv"))
+        g = OS.gpu_region_cycles(OS.sass_source_rows(src),
+                                 OS.raw_metric(src.with_name(f"raw_{scene}_{gen}.csv"), "smsp__warps_active.sum"))
+        assert g["steps"] == v["gpu"]["steps"]
+        for r, x in g["regions"].items():
+            assert x["cycles"] == pytest.approx(v["gpu"]["regions"][r]["cycles"], rel=1e-12)
+
+
+def _no_sibenik():
+    from traversal_programs.scenes import shared_scene_path
+    return shared_scene_path("sibenik") is None
+
+
+@pytest.mark.skipif(_no_sibenik(), reason="the shared Sibenik scene is absent (set SIMT_SIM_SCENES)")
+def test_353_the_simulated_side_is_reproduced(lone):
+    """The simulator's per-instruction warp cycles of the lone warp, run again, equal the committed ones."""
+    from simt_sim.config import preset
+    from traversal_programs import depth_first as DF
+
+    meas = json.loads((RESULTS / "occupancy_measured.json").read_text())
+    c = "sibenik/1/persistent@1x32"
+    st, _ = OS._lone_warp_launch(c, meas["single"][c], preset("H100").with_(n_sm=1))
+    sim = OS.sim_region_cycles(st, DF.build_kernel(OS.KERNEL, two_operand_minmax=True))
+    assert sim == lone["configs"][c]["sim"]
+
+
+def test_354_docs_table_is_up_to_date(lone):
+    text = (ROOT / "docs" / "hardware_correlation.md").read_text()
+    i, j = text.index(OS.LONE_DOC_BEGIN) + len(OS.LONE_DOC_BEGIN), text.index(OS.LONE_DOC_END)
+    assert text[i:j].strip() == OS.region_table(lone).strip()

@@ -19,8 +19,16 @@ throughput (high k).
     python experiments/occupancy_sweep.py ldc-whatif MEASURED SIMULATED  # the port's in-loop LDC, as a program what-if
     python experiments/occupancy_sweep.py calibrate-branches MEASURED SIMULATED  # fit the branch knobs, then try
                         # them on the whole card at 2 and 32 blocks per SM (a what-if; no preset changes)
+    python experiments/occupancy_sweep.py lone-warp-regions MEASURED TGZ OUT  # one warp per SASS instruction
+                        # (gpu_single_warp_profile.sh's ncu source pages) against per-instruction simulated cycles
+    python experiments/occupancy_sweep.py port-schedule-whatif MEASURED LONE OUT     # the port's step order and
+    python experiments/occupancy_sweep.py port-schedule-full MEASURED OUT [--jobs 2]  # three measured costs: one
+    python experiments/occupancy_sweep.py port-schedule-correlation TIMING_MEASURED TIMING_NCU OUT [--jobs N]
+                        # warp, the occupancy sweep's whole card, the full-occupancy comparison (resumes)
+    python experiments/occupancy_sweep.py port-schedule-docs DOC WHATIF TIMING_SIMULATED  # the docs block
 
-Committed: results/h100/occupancy_measured.json, occupancy_simulated.json (test_345-347).
+Committed: results/h100/occupancy_measured.json, occupancy_simulated.json (test_345-350),
+lone_warp_regions.json (test_351-354), port_schedule_whatif.json (test_355-358).
 """
 from __future__ import annotations
 
@@ -118,9 +126,11 @@ def measure(data_dir: str, out_path: str, cubin: str) -> None:
 def simulate_one(args) -> tuple:
     cfg_key, k, measured_path = args[:3]
     knobs = args[3] if len(args) > 3 else None  # preset overrides for a what-if
+    step = args[4] if len(args) > 4 else "study"  # "port_schedule": port_schedule_step (a what-if)
     from simt_sim.config import preset
     from traversal_programs import depth_first as DF
     from traversal_programs.study import check_hits, prepare
+
 
     meas = json.loads(Path(measured_path).read_text())
     scene, gen, kernel = cfg_key.split("/")
@@ -128,7 +138,13 @@ def simulate_one(args) -> tuple:
     r = work.rays(0, int(gen))
     if digest(r.rays, r.reference.t, r.reference.tri) != meas["scenes"][scene][f"digest_rays{gen}"]:
         raise RuntimeError(f"{cfg_key}: rays differ from the device's")
-    orig = DF.build_kernel(kernel, two_operand_minmax=True)
+    study_step = DF._inner_step
+    if step == "port_schedule":  # the what-if program (restored below: a pool's worker runs other tasks after)
+        DF._inner_step = (lambda b_, r_, nodes_: port_schedule_step(b_, r_, nodes_, PORT_LOAD_SCHEDULE[kernel]))
+    try:
+        orig = DF.build_kernel(kernel, two_operand_minmax=True)
+    finally:
+        DF._inner_step = study_step
     prog = _relabel_memory(orig)
     base = preset("H100").with_(**(knobs or {}))
     per_warp = -(-orig.n_regs * 32 // base.register_alloc_unit) * base.register_alloc_unit
@@ -141,8 +157,121 @@ def simulate_one(args) -> tuple:
     check_hits(run, r, f"{cfg_key} at {k} blocks per SM")
     rec = sim_metrics([run.stats], [prog], [orig], r.n_rays)
     rec |= {"blocks_per_sm": k, "grid": run.grid, "n_sm": cfg.n_sm, "rays": int(r.n_rays), "validated": True,
-            "sim_wall_s": time.time() - t0}
+            "sim_wall_s": time.time() - t0, "step": step, "knobs": knobs or {}}
     return f"{cfg_key}@{k}", rec
+
+
+PORT_SCHEDULE_FULL = (("sibenik/1/persistent", 32), ("conference/1/persistent", 32), ("sibenik/3/persistent", 32),
+                      ("sibenik/1/persistent", 2))
+
+
+def port_schedule_full(measured: str, out: str, jobs: int = 2) -> dict:
+    """The port-schedule what-if on the whole simulated card (132 SMs, every ray) at the occupancy
+    sweep's block counts: the study's step and port_schedule_step, both with MEASURED_KNOBS, and
+    port_schedule_step alone on the first configuration; against the GPU's measured speed."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    meas = json.loads(Path(measured).read_text())
+    full = json.loads(Path(out).read_text()) if Path(out).exists() else {}
+    res = full.setdefault("occupancy", {})
+    todo = [(c, k, measured, MEASURED_KNOBS, step) for step in ("port_schedule", "study") for c, k in PORT_SCHEDULE_FULL]
+    todo.append((PORT_SCHEDULE_FULL[0][0], PORT_SCHEDULE_FULL[0][1], measured, None, "port_schedule"))
+    name = lambda t: f"{t[0]}@{t[1]} {t[4]}" + (" + measured knobs" if t[3] else "")  # noqa: E731
+    todo = [t for t in todo if name(t) not in res]
+    with ProcessPoolExecutor(jobs) as ex:
+        for t, (key_, rec) in zip(todo, ex.map(simulate_one, todo)):
+            rec["gpu_mrays_per_s"] = meas["configs"][key_]["mrays_per_s"]
+            res[name(t)] = rec
+            write_json_atomic(out, full)
+            print(f"{name(t):60s} {rec['mrays_per_s']:8.1f} Mrays/s, GPU {rec['gpu_mrays_per_s']:.1f} "
+                  f"({rec['mrays_per_s'] / rec['gpu_mrays_per_s'] - 1:+.1%}; {rec['sim_wall_s']:.0f} s)", flush=True)
+    return res
+
+
+def port_schedule_correlation(timing_measured: str, timing_ncu: str, out: str, kernels=None, jobs: int = 2,
+                              generations=None) -> dict:
+    """The port-schedule what-if (with MEASURED_KNOBS) on the full-occupancy comparison's configurations
+    of `kernels` (gpu_timing_correlation's: the whole card, every ray, the blocks per SM the driver
+    reported): simulated Mrays/s against the measured one, by events and over ncu's kernel time."""
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    kernels = tuple(kernels or PORT_LOAD_SCHEDULE)
+    meas = json.loads(Path(timing_measured).read_text())
+    ncu = json.loads(Path(timing_ncu).read_text())
+    full = json.loads(Path(out).read_text()) if Path(out).exists() else {}
+    res = full.setdefault("correlation", {})
+    todo = [(c, meas["blocks_per_sm"][c.split("/")[2]], timing_measured, MEASURED_KNOBS, "port_schedule")
+            for c in sorted(meas["configs"]) if c.split("/")[2] in kernels and c not in res]
+    todo = [t for t in todo if not generations or int(t[0].split("/")[1]) in generations]
+    todo.sort(key=lambda t: int(t[0].split("/")[1]))  # primary rays first
+    with ProcessPoolExecutor(jobs) as ex:
+        futures = {ex.submit(simulate_one, t): t for t in todo}
+        for fut in as_completed(futures):  # each record is kept as it comes: an interrupted run resumes
+            t, (_, rec) = futures[fut], fut.result()
+            m = meas["configs"][t[0]]
+            rec["gpu_mrays_per_s"] = m["mrays_per_s"]
+            if t[0] in ncu and m.get("kernel_ms"):
+                rec["gpu_mrays_per_s_kernel_time"] = m["mrays_per_s"] * m["kernel_ms"] / (
+                    ncu[t[0]]["gpu__time_duration.sum"] / 1e6)
+            res[t[0]] = rec
+            write_json_atomic(out, full)
+            print(f"{t[0]:32s} {rec['mrays_per_s']:8.1f} Mrays/s, GPU {rec['gpu_mrays_per_s']:.1f} "
+                  f"({rec['mrays_per_s'] / rec['gpu_mrays_per_s'] - 1:+.1%}; {rec['sim_wall_s']:.0f} s)", flush=True)
+    return res
+
+
+PORT_DOC_BEGIN, PORT_DOC_END = "<!-- port-schedule:begin -->", "<!-- port-schedule:end -->"
+
+
+def port_schedule_summary(res: dict, simulated: dict) -> dict:
+    """Errors of the study's programs (timing_simulated.json, whole card) and of the port-schedule
+    what-if against the GPU's speed by events and over ncu's kernel time, per configuration and by
+    generation."""
+    rows = []
+    for c, r in sorted(res["correlation"].items()):
+        study = simulated[f"{c}@132"]["mrays_per_s"]
+        g, gk = r["gpu_mrays_per_s"], r["gpu_mrays_per_s_kernel_time"]
+        rows.append({"config": c, "generation": int(c.split("/")[1]), "gpu": g, "gpu_kernel_time": gk,
+                     "study": study, "port": r["mrays_per_s"], "study_error": study / g - 1,
+                     "port_error": r["mrays_per_s"] / g - 1, "study_error_kernel_time": study / gk - 1,
+                     "port_error_kernel_time": r["mrays_per_s"] / gk - 1})
+    out = {"rows": rows, "by_generation": {}}
+    for g in (None, 1, 2, 3):
+        rs = [r for r in rows if g is None or r["generation"] == g]
+        out["by_generation"]["all" if g is None else g] = {
+            k: {"within_15pct": sum(abs(r[k]) <= 0.15 for r in rs), "configs": len(rs),
+                "median": float(np.median([r[k] for r in rs]))}
+            for k in ("study_error", "port_error", "study_error_kernel_time", "port_error_kernel_time")}
+    return out
+
+
+def port_schedule_table(res: dict, simulated: dict) -> str:
+    """Markdown of port_schedule_summary: the generated block of docs/hardware_correlation.md."""
+    sm = port_schedule_summary(res, simulated)
+    lines = ["| generation | configurations | study's programs: within 15% (events / kernel time) | median error | "
+             "port's schedule + measured costs: within 15% (events / kernel time) | median error |",
+             "|---|---:|---:|---:|---:|---:|"]
+    for g, v in sm["by_generation"].items():
+        lines.append(f"| {g} | {v['study_error']['configs']} | {v['study_error']['within_15pct']} / "
+                     f"{v['study_error_kernel_time']['within_15pct']} | {v['study_error']['median']:+.1%} / "
+                     f"{v['study_error_kernel_time']['median']:+.1%} | {v['port_error']['within_15pct']} / "
+                     f"{v['port_error_kernel_time']['within_15pct']} | {v['port_error']['median']:+.1%} / "
+                     f"{v['port_error_kernel_time']['median']:+.1%} |")
+    lines += ["", "| configuration | GPU Mrays/s (events / kernel time) | study | error | port's schedule | error |",
+              "|---|---:|---:|---:|---:|---:|"]
+    for r in sm["rows"]:
+        lines.append(f"| {r['config']} | {r['gpu']:.0f} / {r['gpu_kernel_time']:.0f} | {r['study']:.0f} | "
+                     f"{r['study_error']:+.1%} / {r['study_error_kernel_time']:+.1%} | {r['port']:.0f} | "
+                     f"{r['port_error']:+.1%} / {r['port_error_kernel_time']:+.1%} |")
+    return "\n".join(lines)
+
+
+def write_port_docs(doc: str, whatif: str, simulated: str) -> None:
+    """Rewrite the port-schedule block of docs/hardware_correlation.md from the committed JSON."""
+    text = Path(doc).read_text()
+    i, j = text.index(PORT_DOC_BEGIN) + len(PORT_DOC_BEGIN), text.index(PORT_DOC_END)
+    table = port_schedule_table(json.loads(Path(whatif).read_text()), json.loads(Path(simulated).read_text()))
+    Path(doc).write_text(text[:i] + "\n" + table + "\n" + text[j:])
 
 
 def simulate(measured: str, out: str, jobs: int) -> None:
@@ -381,6 +510,134 @@ def ldc_whatif(measured: str, out: str, chain: int = 7) -> dict:
     return full["ldc_whatif"]
 
 
+def port_schedule_step(b, r, nodes, schedule: str = "split_child"):
+    """What-if on the program: the inner step in the order the CUDA port's sm_90 SASS runs it, with
+    the same arithmetic as depth_first._inner_step (so the same spans and hits, bit for bit):
+    - the node pointer reloaded from the constant bank (ldparam: the port's LDC) before the address;
+    - the three box loads as nvcc schedules them (PORT_LOAD_SCHEDULE, read from the SASS by
+      load_schedule): "together" (all three, then the arithmetic) or "split_child" (the first child's
+      x / y box and its arithmetic, then the second child's box and the z slabs: nvcc reuses the
+      registers, so two L1 round trips per step);
+    - the pop (predicated) before the child indices, which are loaded only for lanes that hit a child.
+    The port's three FMULs per step (it recomputes -o * 1/d) are left out."""
+    from traversal_programs import depth_first as DF
+
+    if schedule not in ("together", "split_child"):
+        raise ValueError(f"unknown load schedule {schedule!r}")
+    ix, iy, iz = r.idir
+    nx, ny, nz = r.nood
+    with b.scope():
+        base = b.param("nodes")  # the port's per-step LDC of the node pointer
+        addr = b.imad(r.node, 64, base)
+        boxes = [b.ld("ro", addr, width=4)]  # c0.lo.x c0.hi.x c0.lo.y c0.hi.y
+        if schedule == "together":
+            boxes.append(b.ld("ro", addr, offset=16, width=4))  # c1.lo.x c1.hi.x c1.lo.y c1.hi.y
+            n2 = b.ld("ro", addr, offset=32, width=4)  # c0.lo.z c0.hi.z c1.lo.z c1.hi.z
+        xy = []
+        for k in range(2):
+            if k == 1 and schedule == "split_child":  # the second child's box and the z slabs, after the first's x / y
+                boxes.append(b.ld("ro", addr, offset=16, width=4))
+                n2 = b.ld("ro", addr, offset=32, width=4)
+            n = boxes[k]
+            lox, hix = b.ffma(n[0], ix, nx), b.ffma(n[1], ix, nx)
+            loy, hiy = b.ffma(n[2], iy, ny), b.ffma(n[3], iy, ny)
+            xy.append((b.imax(b.fmin(lox, hix), b.fmin(loy, hiy)), b.imin(b.fmax(lox, hix), b.fmax(loy, hiy))))
+        spans = []
+        for k, (lo_xy, hi_xy) in enumerate(xy):
+            loz, hiz = b.ffma(n2[2 * k], iz, nz), b.ffma(n2[2 * k + 1], iz, nz)
+            cmin = b.imax(lo_xy, b.imax(b.imin(loz, hiz), r.tmin))
+            cmax = b.imin(hi_xy, b.imin(b.imax(loz, hiz), r.hit_t))
+            b.fmul(cmax, DF.EXIT_SCALE, out=cmax)
+            spans.append((cmin, cmax))
+        (c0min, c0max), (c1min, c1max) = spans
+        tc0 = b.fsetp("ge", c0max, c0min)
+        tc1 = b.fsetp("ge", c1max, c1min)
+        none = b.por(tc0, tc1)  # (named as in _inner_step: "not none hit")
+        DF._pop(b, r, r.node, guard=~none)
+        ch = b.ld("ro", addr, offset=48, width=2, guard=none)  # child0 child1, for lanes that hit a child
+        swap = b.fsetp("lt", c1min, c0min)
+        both = b.pand(tc0, tc1)
+        first1 = b.por(b.pand(both, swap), ~tc0)
+        b.sel(first1, ch[1], ch[0], out=r.node, guard=none)
+        other = b.sel(first1, ch[0], ch[1])
+        DF._push(b, r, other, guard=both)
+
+
+def load_schedule(rows) -> str:
+    """The box-load schedule of a kernel's inner step in its SASS (sass_source_rows of an ncu source
+    page): from the step's LDC of the node pointer (c[0x0][0x218]) to its first FSETP, which of the
+    loads of offsets 0x0 / 0x10 / 0x20 come before any of the step's arithmetic."""
+    i = next(i for i, (_, e, _, t) in enumerate(rows) if t.startswith("LDC.64") and "c[0x0][0x218]" in t and
+             any("LDG.E.128" in rows[j][3] for j in range(i + 1, min(i + 5, len(rows)))))
+    order, seen_arith = [], 0
+    for _, _, _, t in rows[i:]:
+        op = t.split()[1] if t.startswith("@") else t.split()[0]
+        if op.startswith("FSETP"):
+            break
+        if op.startswith("LDG.E.128"):
+            off = t.split("+")[-1].rstrip("]") if "+0x" in t else "0x0"
+            order.append((off, seen_arith))
+        elif op.startswith(("FFMA", "FMNMX")):
+            seen_arith += 1
+    before = {off for off, n in order if n == 0}
+    if before == {"0x0", "0x10", "0x20"}:
+        return "together"
+    if before == {"0x0"}:
+        return "split_child"
+    raise ValueError(f"unrecognised load schedule {order}")
+
+
+# each kernel's box-load schedule in its sm_90 SASS (test_355 reads them from sass_source_counters.tgz; before
+# the speculative loop's reconvergence fix, speculative_1 and dynamic_fetch_warp loaded the z slabs after the
+# x / y arithmetic: sass_source_counters_before_reconvergence.tgz)
+PORT_LOAD_SCHEDULE = {"while_while": "together", "if_if": "together", "speculative_1": "together",
+                      "speculative_2": "together", "speculative_3": "together", "persistent": "split_child",
+                      "dynamic_fetch_warp": "together", "dynamic_fetch_25": "together", "dynamic_fetch_50": "together",
+                      "dynamic_fetch_75": "together"}
+
+# the preset knobs the device measured and the port-schedule what-if adds: a dependent constant-bank
+# load (lat_ldc, 34 cycles) and the loop benchmark's fitted branch costs (calibrate_branches)
+MEASURED_KNOBS = {"const_latency": 34, "taken_branch_latency": 14, "divergent_branch_latency": 20}
+
+
+def port_schedule_whatif(measured: str, lone: str, out: str) -> dict:
+    """The lone warps again, with the study's step and with port_schedule_step, on the H100 preset and
+    on it with MEASURED_KNOBS: cycles per inner step and the launch's time, against the GPU's."""
+    from simt_sim.config import preset
+    from traversal_programs import depth_first as DF
+
+    meas = json.loads(Path(measured).read_text())
+    lw = json.loads(Path(lone).read_text())
+    orig_step = DF._inner_step
+    res = {"knobs": MEASURED_KNOBS, "configs": {}}
+    try:
+        for program in ("study", "port_schedule"):
+            DF._inner_step = orig_step if program == "study" else port_schedule_step
+            prog = DF.build_kernel(KERNEL, two_operand_minmax=True)
+            for knobs in ({}, MEASURED_KNOBS):
+                cfg = preset("H100").with_(n_sm=1, **knobs)
+                name = program + (" + measured knobs" if knobs else "")
+                for c in lw["configs"]:
+                    st, chk = _lone_warp_launch(c, meas["single"][c], cfg)
+                    sim = sim_region_cycles(st, prog)
+                    gpu = lw["configs"][c]["gpu"]
+                    rec = res["configs"].setdefault(c, {"gpu_cycles_per_step": gpu["regions"]["traversal"]["cycles"]
+                                                        / gpu["steps"], "gpu_warp_cycles": gpu["warp_cycles"]})
+                    rec[name] = {"cycles_per_step": sim["regions"]["traversal"]["cycles"] / sim["steps"],
+                                 "warp_cycles": sim["warp_cycles"], "warp_insts": st.total("warp_insts"),
+                                 "traversal_insts_per_step": sim["regions"]["traversal"]["warp_insts"] / sim["steps"],
+                                 "validated": chk["validated"]}
+                    print(f"{c} {name:34s} {rec[name]['cycles_per_step']:6.1f} cycles per step (GPU "
+                          f"{rec['gpu_cycles_per_step']:.1f}); warp cycles GPU / sim "
+                          f"{gpu['warp_cycles'] / sim['warp_cycles']:.2f}", flush=True)
+    finally:
+        DF._inner_step = orig_step
+    full = json.loads(Path(out).read_text()) if Path(out).exists() else {}
+    full["lone_warp"] = res
+    write_json_atomic(out, full)
+    return res
+
+
 def _lone_warp_launch(c: str, m: dict, cfg):
     """One measured lone-warp launch `c` (record m: grid, block, rays) on a simulated config; returns
     (KernelStats, hit check). The program is depth_first's as built now (what-ifs patch its builder)."""
@@ -527,6 +784,9 @@ def sass_source_rows(path) -> list[tuple[int, int, float, str]]:
     import csv
 
     rows = list(csv.reader(open(path, newline="")))
+    # a file may hold several launches' pages, each from a "Kernel Name" row on: the first one
+    starts = [i for i, r in enumerate(rows) if r and r[0] == "Kernel Name"] + [len(rows)]
+    rows = rows[starts[0]:starts[1]]
     h = rows[1]
     ia, isrc, iex, ism = (h.index(c) for c in ("Address", "Source", "Instructions Executed",
                                                "Warp Stall Sampling (All Samples)"))
@@ -688,46 +948,36 @@ def report(measured: str, simulated: str) -> str:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = ap.add_subparsers(dest="cmd", required=True)
-    p = sub.add_parser("measure")
-    p.add_argument("data")
-    p.add_argument("out")
-    p.add_argument("--cubin", default="gpu_kernels.cubin")
-    p = sub.add_parser("simulate")
-    p.add_argument("measured")
-    p.add_argument("out")
-    p.add_argument("--jobs", type=int, default=2)
-    p = sub.add_parser("measure-single")
-    p.add_argument("data")
-    p.add_argument("out")
-    p.add_argument("--cubin", default="gpu_kernels.cubin")
-    p = sub.add_parser("measure-latency")
-    p.add_argument("out")
-    p.add_argument("--cubin", default="gpu_kernels.cubin")
-    p = sub.add_parser("measure-loop")
-    p.add_argument("out")
-    p.add_argument("--cubin", default="gpu_kernels.cubin")
-    p = sub.add_parser("simulate-loop")
-    p.add_argument("out")
-    p = sub.add_parser("ldc-whatif")
-    p.add_argument("measured")
-    p.add_argument("out")
-    p = sub.add_parser("calibrate-branches")
-    p.add_argument("measured")
-    p.add_argument("out")
-    p = sub.add_parser("parse-single-profile")
-    p.add_argument("folder")
-    p.add_argument("measured")
-    p = sub.add_parser("simulate-single")
-    p.add_argument("measured")
-    p.add_argument("out")
-    p.add_argument("--branch-latency", type=int, nargs="*", help="what-if values of the preset's branch_latency")
-    p = sub.add_parser("lone-warp-regions")
-    p.add_argument("measured")
-    p.add_argument("tgz")
-    p.add_argument("out")
-    p = sub.add_parser("report")
-    p.add_argument("measured")
-    p.add_argument("simulated")
+
+    def cmd(name, *positional, jobs=False, cubin=False):
+        p_ = sub.add_parser(name)
+        for arg in positional:
+            p_.add_argument(arg)
+        if jobs:
+            p_.add_argument("--jobs", type=int, default=2)
+        if cubin:
+            p_.add_argument("--cubin", default="gpu_kernels.cubin")
+        return p_
+
+    cmd("measure", "data", "out", cubin=True)
+    cmd("simulate", "measured", "out", jobs=True)
+    cmd("measure-single", "data", "out", cubin=True)
+    cmd("measure-latency", "out", cubin=True)
+    cmd("measure-loop", "out", cubin=True)
+    cmd("simulate-loop", "out")
+    cmd("ldc-whatif", "measured", "out")
+    cmd("calibrate-branches", "measured", "out")
+    cmd("parse-single-profile", "folder", "measured")
+    cmd("simulate-single", "measured", "out").add_argument(
+        "--branch-latency", type=int, nargs="*", help="what-if values of the preset's branch_latency")
+    cmd("lone-warp-regions", "measured", "tgz", "out")
+    cmd("port-schedule-whatif", "measured", "lone", "out")
+    cmd("port-schedule-full", "measured", "out", jobs=True)
+    p = cmd("port-schedule-correlation", "timing_measured", "timing_ncu", "out", jobs=True)
+    p.add_argument("--kernels", nargs="*", help="depth-first kernels (default: all ten)")
+    p.add_argument("--generations", type=int, nargs="*", help="ray generations (default: 1 2 3)")
+    cmd("port-schedule-docs", "doc", "whatif", "simulated")
+    cmd("report", "measured", "simulated")
     a = ap.parse_args(argv)
     if a.cmd == "measure":
         measure(a.data, a.out, a.cubin)
@@ -754,6 +1004,14 @@ def main(argv=None) -> int:
             simulate_single(a.measured, a.out)
     elif a.cmd == "simulate":
         simulate(a.measured, a.out, a.jobs)
+    elif a.cmd == "port-schedule-whatif":
+        port_schedule_whatif(a.measured, a.lone, a.out)
+    elif a.cmd == "port-schedule-full":
+        port_schedule_full(a.measured, a.out, a.jobs)
+    elif a.cmd == "port-schedule-correlation":
+        port_schedule_correlation(a.timing_measured, a.timing_ncu, a.out, a.kernels, a.jobs, a.generations)
+    elif a.cmd == "port-schedule-docs":
+        write_port_docs(a.doc, a.whatif, a.simulated)
     elif a.cmd == "lone-warp-regions":
         print(region_table(lone_warp_regions(a.measured, a.tgz, a.out)))
     else:

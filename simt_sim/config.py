@@ -55,7 +55,7 @@ FIELD_RULES = {
     "max_registers_per_thread": ("int", POSITIVE), "register_alloc_unit": ("int", POSITIVE),
     "shared_per_sm": ("int", 0), "shared_alloc_unit": ("int", POSITIVE), "simt_stack_depth": ("int", POSITIVE),
     "alu_latency": ("int", 1), "mul_latency": ("int", 1), "sfu_latency": ("int", 1), "branch_latency": ("int", 1),
-    "taken_branch_latency": ("int", 0), "divergent_branch_latency": ("int", 0),
+    "taken_branch_latency": ("int", 0), "divergent_branch_latency": ("int", 0), "const_latency": ("int", 0),
     "barrier_latency": ("int", 1), "shared_latency": ("int", 1), "shared_atomic_cycles": ("int", 0),
     "shared_banks": ("int", POSITIVE),
     "core_mhz": ("number", POSITIVE), "l2_mhz": ("number", POSITIVE),  # l2_mhz may also be None
@@ -132,6 +132,9 @@ class GPUConfig:
     # 0: branch_latency (no preset sets them yet: docs/hardware_correlation.md measures the H100's)
     taken_branch_latency: int = 0
     divergent_branch_latency: int = 0
+    # ldparam (a kernel parameter from the constant bank); 0: alu_latency (no preset sets it: the H100's
+    # dependent LDC measures 34 cycles, docs/hardware_correlation.md)
+    const_latency: int = 0
     barrier_latency: int = 4
     shared_latency: int = 50
     shared_atomic_cycles: int = 4

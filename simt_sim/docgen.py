@@ -51,6 +51,7 @@ FIELD_DOCS: dict[str, tuple[str, str]] = {
     "branch_latency": ("core cycles", "a warp's next issue after any control instruction"),
     "taken_branch_latency": ("core cycles", "a warp's next issue after a `bra` that all its active lanes take; 0: `branch_latency`"),
     "divergent_branch_latency": ("core cycles", "a warp's next issue after a `bra` that splits it; 0: `branch_latency`"),
+    "const_latency": ("core cycles", "`ldparam` (latency class const: a kernel parameter from the constant bank); 0: `alu_latency`"),
     "barrier_latency": ("core cycles", "a warp's next issue is at least this long after it arrives at a barrier and after the release"),
     "shared_latency": ("core cycles", "shared-memory load latency without conflicts"),
     "shared_atomic_cycles": ("core cycles", "per serialized shared atomic step"),

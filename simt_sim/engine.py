@@ -945,6 +945,8 @@ def issue_instruction(g, sm, s, q, cycle, n_issue_this, sample, timing, stamp, p
         lat_class = prog.op_lat[pc]
         if lat_class == isa.LAT_ALU:
             lat = fcfg[K.FC_LAT_ALU]
+        elif lat_class == isa.LAT_CONST:
+            lat = fcfg[K.FC_LAT_CONST]
         elif lat_class == isa.LAT_MUL:
             lat = fcfg[K.FC_LAT_MUL]
         else:

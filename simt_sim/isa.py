@@ -22,8 +22,8 @@ FLAG_B_IMM = 1  # operand b is the immediate in F_IMM instead of a register
 # ---- units and latency classes (indices into GPUConfig arrays) ---------------------------
 UNIT_ALU, UNIT_SFU, UNIT_LDST, UNIT_CTRL = range(4)
 UNIT_NAMES = ("alu", "sfu", "ldst", "ctrl")
-LAT_ALU, LAT_MUL, LAT_SFU, LAT_CTRL, LAT_MEM = range(5)
-LAT_NAMES = ("alu", "mul", "sfu", "ctrl", "mem")
+LAT_ALU, LAT_MUL, LAT_SFU, LAT_CTRL, LAT_MEM, LAT_CONST = range(6)
+LAT_NAMES = ("alu", "mul", "sfu", "ctrl", "mem", "const")
 
 # ---- memory modifiers (packed into F_MOD) --------------------------------------------------
 SPACE_GLOBAL, SPACE_LOCAL, SPACE_SHARED, SPACE_RO = range(4)
@@ -149,7 +149,7 @@ def _rows() -> list[Op]:
         Op(75, "shfl.down", ("d", "a", "b?"), A, LAT_ALU, doc="d = a of lane (lane + b), own a past 31"),
         Op(76, "shfl.xor", ("d", "a", "b?"), A, LAT_ALU, doc="d = a of lane (lane ^ b)"),
         Op(77, "s2r", ("d", "sr"), A, LAT_ALU, doc="d = special register"),
-        Op(78, "ldparam", ("d", "i"), A, LAT_ALU, doc="d = kernel parameter word i (constant bank)"),
+        Op(78, "ldparam", ("d", "i"), A, LAT_CONST, doc="d = kernel parameter word i (constant bank)"),
     ]
     code = 80
     for space in (SPACE_GLOBAL, SPACE_LOCAL, SPACE_SHARED, SPACE_RO):

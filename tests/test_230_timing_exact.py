@@ -315,3 +315,20 @@ def test_2316_per_instruction_warp_cycles():
     # functional mode has no time: the column stays zero
     st, _, _ = launch(prog, config=cfg, timing=False)
     assert list(st.per_pc["warp_cycles"]) == [0, 0, 0] and list(st.per_pc["warp_insts"]) == [1, 1, 1]
+
+
+def test_2317_const_latency_times_ldparam():
+    """ldparam (latency class const) is ready const_latency after its issue; 0 means alu_latency."""
+    b = KernelBuilder("ldparam_then_add")
+    x = b.param("x")
+    b.iadd(x, 1, out=x)
+    prog = b.build()
+    cfg = T1.with_(issue_interval=1)
+    # ldparam at 0, the dependent iadd at 0 + alu_latency 18, exit at 19; the launch ends with the
+    # iadd's result at 18 + 18 = 36
+    st, _, _ = launch(prog, config=cfg, args={"x": 5})
+    assert (list(st.per_pc["warp_cycles"]), st.cycles) == ([0, 18, 1], 36)
+    # const_latency 34 (the H100's dependent LDC, docs/hardware_correlation.md): iadd at 34, exit at 35,
+    # result at 34 + 18 = 52
+    st, _, _ = launch(prog, config=cfg.with_(const_latency=34), args={"x": 5})
+    assert (list(st.per_pc["warp_cycles"]), st.cycles) == ([0, 34, 1], 52)

@@ -330,3 +330,68 @@ def test_354_docs_table_is_up_to_date(lone):
     text = (ROOT / "docs" / "hardware_correlation.md").read_text()
     i, j = text.index(OS.LONE_DOC_BEGIN) + len(OS.LONE_DOC_BEGIN), text.index(OS.LONE_DOC_END)
     assert text[i:j].strip() == OS.region_table(lone).strip()
+
+
+@pytest.fixture(scope="module")
+def port():
+    return json.loads((RESULTS / "port_schedule_whatif.json").read_text())
+
+
+def test_355_each_kernels_load_schedule_is_read_from_its_sass(tmp_path):
+    """occupancy_sweep.PORT_LOAD_SCHEDULE (how nvcc schedules the inner step's three box loads among
+    its arithmetic) is what load_schedule reads from every committed full-occupancy source page:
+    nine kernels issue the three together; persistent the first child's box alone, then the second's
+    and the z slabs."""
+    import tarfile
+    with tarfile.open(RESULTS / "ncu" / "sass_source_counters.tgz") as tf:
+        tf.extractall(tmp_path, filter="data")
+    seen = set()
+    for src in tmp_path.rglob("src_*_*.csv"):
+        stem = src.stem[len("src_"):]
+        if stem.endswith("_raw"):
+            continue
+        kernel = stem.split("_", 2)[2]
+        assert OS.load_schedule(OS.sass_source_rows(src)) == OS.PORT_LOAD_SCHEDULE[kernel], stem
+        seen.add(kernel)
+    assert seen == set(OS.PORT_LOAD_SCHEDULE)  # every depth-first kernel, in 4 scene-generations each
+
+
+def test_356_the_ports_schedule_and_three_measured_costs_account_for_the_lone_warp(port):
+    """What-if (occupancy_sweep.py port-schedule-whatif): the simulated step in the port's order
+    (port_schedule_step: the node pointer reloaded per step, the persistent kernel's split box loads,
+    the child indices after the test) and the three costs the device measured (a dependent LDC 34
+    cycles, a taken branch 14, a divergent one 20: MEASURED_KNOBS), on the lone warps. Cycles per
+    inner step on Sibenik's primary rays: GPU 303.1; simulated 187.5 (study), 196.2 (+ costs), 257.2
+    (port's order), 298.5 (both). The launch's warp cycles, GPU over simulated: 1.55 -> 1.05
+    (Conference 1.55 -> 1.10); on Sibenik's generation 3 the port's order overshoots (1.33 -> 0.89)."""
+    assert port["lone_warp"]["knobs"] == OS.MEASURED_KNOBS == {"const_latency": 34, "taken_branch_latency": 14,
+                                                                "divergent_branch_latency": 20}
+    lw = port["lone_warp"]["configs"]
+    s1 = lw["sibenik/1/persistent@1x32"]
+    assert s1["gpu_cycles_per_step"] == pytest.approx(303.05, abs=0.01)
+    per_step = {k: v["cycles_per_step"] for k, v in s1.items() if isinstance(v, dict)}
+    assert per_step == pytest.approx({"study": 187.48, "study + measured knobs": 196.21, "port_schedule": 257.21,
+                                      "port_schedule + measured knobs": 298.54}, abs=0.01)
+    ratio = {c: {k: v["gpu_warp_cycles"] / x["warp_cycles"] for k, x in v.items() if isinstance(x, dict)}
+             for c, v in lw.items()}
+    assert ratio["sibenik/1/persistent@1x32"]["study"] == pytest.approx(1.551, abs=0.001)
+    assert ratio["sibenik/1/persistent@1x32"]["port_schedule + measured knobs"] == pytest.approx(1.052, abs=0.001)
+    assert ratio["conference/1/persistent@1x32"]["port_schedule + measured knobs"] == pytest.approx(1.096, abs=0.001)
+    assert ratio["sibenik/3/persistent@1x32"]["port_schedule + measured knobs"] == pytest.approx(0.887, abs=0.001)
+    assert all(x["validated"] for v in lw.values() for x in v.values() if isinstance(x, dict))
+
+
+def test_357_on_the_whole_card_the_occupancy_sweeps_latency_error_goes(port):
+    """The same what-if on the simulated whole card at the occupancy sweep's block counts
+    (port-schedule-full), against the H100's measured Mrays/s. Study step (with the three costs) ->
+    port's order (with them): Sibenik primary at 2 blocks per SM +39.5% -> -1.0%, at 32 +28.9% ->
+    +15.6% (the port's order alone: +20.0%); Conference primary at 32 +14.4% -> -2.2%; Sibenik
+    generation 3 at 32 -5.1% -> -7.2%."""
+    err = {k: v["mrays_per_s"] / v["gpu_mrays_per_s"] - 1 for k, v in port["occupancy"].items()}
+    expected = {"sibenik/1/persistent@2": (0.395, -0.010), "sibenik/1/persistent@32": (0.289, 0.156),
+                "conference/1/persistent@32": (0.144, -0.022), "sibenik/3/persistent@32": (-0.051, -0.072)}
+    for c, (study, ported) in expected.items():
+        assert err[f"{c} study + measured knobs"] == pytest.approx(study, abs=5e-4), c
+        assert err[f"{c} port_schedule + measured knobs"] == pytest.approx(ported, abs=5e-4), c
+    assert err["sibenik/1/persistent@32 port_schedule"] == pytest.approx(0.200, abs=5e-4)
+    assert all(v["validated"] and v["n_sm"] == 132 for v in port["occupancy"].values())

@@ -28,7 +28,7 @@ throughput (high k).
     python experiments/occupancy_sweep.py port-schedule-docs DOC WHATIF TIMING_SIMULATED  # the docs block
 
 Committed: results/h100/occupancy_measured.json, occupancy_simulated.json (test_345-350),
-lone_warp_regions.json (test_351-354), port_schedule_whatif.json (test_355-358).
+lone_warp_regions.json (test_351-354), port_schedule_whatif.json (test_355-359).
 """
 from __future__ import annotations
 

@@ -395,3 +395,32 @@ def test_357_on_the_whole_card_the_occupancy_sweeps_latency_error_goes(port):
         assert err[f"{c} port_schedule + measured knobs"] == pytest.approx(ported, abs=5e-4), c
     assert err["sibenik/1/persistent@32 port_schedule"] == pytest.approx(0.200, abs=5e-4)
     assert all(v["validated"] and v["n_sm"] == 132 for v in port["occupancy"].values())
+
+
+def test_358_the_full_occupancy_comparison_with_the_ports_schedule(port):
+    """port-schedule-correlation: the 60 depth-first configurations on the whole card (every ray, the
+    driver's blocks per SM), port_schedule_step and MEASURED_KNOBS, against the GPU's speed by events
+    and over ncu's kernel duration; the study's programs are timing_simulated.json's. Within 15% of
+    the kernel-time speed: 34 -> 53 of 60; primary rays 2 -> 14 of 20 (median +20.1% -> +11.6%);
+    by events 32 -> 43. At the GPU's instruction count over the kernel time: primary rays 17 of 20."""
+    simulated = _load("timing_simulated.json")
+    corr = port["correlation"]
+    assert len(corr) == 60 and all(v["validated"] and v["n_sm"] == 132 and v["knobs"] == OS.MEASURED_KNOBS
+                                   for v in corr.values())
+    sm = OS.port_schedule_summary(port, simulated)["by_generation"]
+    within = {g: (v["study_error"]["within_15pct"], v["port_error"]["within_15pct"],
+                  v["study_error_kernel_time"]["within_15pct"], v["port_error_kernel_time"]["within_15pct"])
+              for g, v in sm.items()}
+    assert within == {"all": (32, 43, 34, 53), 1: (1, 5, 2, 14), 2: (14, 18, 15, 20), 3: (17, 20, 17, 19)}
+    assert sm[1]["study_error_kernel_time"]["median"] == pytest.approx(0.2009, abs=5e-4)
+    assert sm[1]["port_error_kernel_time"]["median"] == pytest.approx(0.1156, abs=5e-4)
+    ncu = _load("timing_ncu.json")
+    per_inst = [v["mrays_per_s"] * v["warp_insts"] / ncu[c]["smsp__inst_executed.sum"] / v["gpu_mrays_per_s_kernel_time"]
+                - 1 for c, v in corr.items() if c.split("/")[1] == "1"]
+    assert sum(abs(e) <= 0.15 for e in per_inst) == 17
+
+
+def test_359_port_schedule_docs_block_is_up_to_date(port):
+    text = (ROOT / "docs" / "hardware_correlation.md").read_text()
+    i, j = text.index(OS.PORT_DOC_BEGIN) + len(OS.PORT_DOC_BEGIN), text.index(OS.PORT_DOC_END)
+    assert text[i:j].strip() == OS.port_schedule_table(port, _load("timing_simulated.json")).strip()

@@ -963,10 +963,8 @@ def compare(measured: dict, ncu: dict, simulated: dict, n_sm=COMPARED_SMS) -> di
         if m is None or sim is None:
             continue
         n = ncu_derived(ncu[kk]) if kk in ncu else {}
-        if n.get("ncu_ms", 0) > 0 and m.get("kernel_ms"):
-            # the same rays over ncu's kernel duration (gpu__time_duration, summed over the launches):
-            # without the launch overhead that the CUDA events around each launch include
-            n["mrays_per_s_kernel_time"] = m["mrays_per_s"] * m["kernel_ms"] / n["ncu_ms"]
+        if kernel_time_speed(m, n) is not None:
+            n["mrays_per_s_kernel_time"] = kernel_time_speed(m, n)
             n["event_minus_kernel_us_per_launch"] = (m["kernel_ms"] - n["ncu_ms"]) * 1e3 / ncu[kk].get("launches", 1)
         sim_dram_gbps = sim["dram_bytes"] * (sim.get("full_sms", 132) / sim["n_sm"]) / sim["time_s"] / 1e9
         rows.append({"config": kk, "scene": s, "generation": g, "kernel": k, "sim_n_sm": sim["n_sm"],
@@ -1084,6 +1082,27 @@ def table(cmp: dict) -> str:
 
 
 DOC_BEGIN, DOC_END = "<!-- timing-correlation:begin -->", "<!-- timing-correlation:end -->"
+
+
+def kernel_time_speed(m: dict, n: dict) -> float | None:
+    """A measured configuration's rays over ncu's kernel duration (n = ncu_derived of its profile:
+    gpu__time_duration summed over the launches), i.e. without the launch overhead that the CUDA
+    events around each launch include; None without both."""
+    if n.get("ncu_ms", 0) > 0 and m.get("kernel_ms"):
+        return m["mrays_per_s"] * m["kernel_ms"] / n["ncu_ms"]
+    return None
+
+
+def doc_block(text: str, begin: str, end: str) -> str:
+    """The generated block of a docs page between its begin and end markers."""
+    return text[text.index(begin) + len(begin):text.index(end)]
+
+
+def write_doc_block(doc, begin: str, end: str, block: str) -> None:
+    """Rewrite a docs page's generated block (between the markers) with `block`."""
+    text = Path(doc).read_text()
+    i, j = text.index(begin) + len(begin), text.index(end)
+    Path(doc).write_text(text[:i] + "\n" + block + "\n" + text[j:])
 
 
 def report_markdown(measured: dict, ncu: dict, simulated: dict, n_sm=COMPARED_SMS) -> str:
@@ -1245,9 +1264,7 @@ def main(argv=None) -> int:
         load = (lambda n: json.loads((res / n).read_text()))
         block = report_markdown(load("timing_measured.json"), load("timing_ncu.json"), load("timing_simulated.json"))
         doc = ROOT / "docs" / "hardware_correlation.md"
-        text = doc.read_text()
-        i, j = text.index(DOC_BEGIN) + len(DOC_BEGIN), text.index(DOC_END)
-        doc.write_text(text[:i] + "\n" + block + "\n" + text[j:])
+        write_doc_block(doc, DOC_BEGIN, DOC_END, block)
         print(f"rewrote {doc}")
     return 0
 

@@ -33,6 +33,7 @@ lone_warp_regions.json (test_351-354), port_schedule_whatif.json (test_355-359).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 import time
@@ -45,8 +46,8 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from experiments.gpu_timing_correlation import (BLOCK, GPU, HEIGHT, WIDTH, _prepare_data, _relabel_memory,  # noqa: E402
-                                                 digest, hit_check, key, sim_metrics, warm_device,
-                                                 write_json_atomic)
+                                                 digest, doc_block, hit_check, kernel_time_speed, key, ncu_derived,
+                                                 sim_metrics, warm_device, write_doc_block, write_json_atomic)
 
 LEVELS = (1, 2, 4, 8, 16, 32)
 SWEEP = (("sibenik", 1), ("sibenik", 3), ("conference", 1))
@@ -138,13 +139,8 @@ def simulate_one(args) -> tuple:
     r = work.rays(0, int(gen))
     if digest(r.rays, r.reference.t, r.reference.tri) != meas["scenes"][scene][f"digest_rays{gen}"]:
         raise RuntimeError(f"{cfg_key}: rays differ from the device's")
-    study_step = DF._inner_step
-    if step == "port_schedule":  # the what-if program (restored below: a pool's worker runs other tasks after)
-        DF._inner_step = (lambda b_, r_, nodes_: port_schedule_step(b_, r_, nodes_, PORT_LOAD_SCHEDULE[kernel]))
-    try:
+    with inner_step(port_step(kernel) if step == "port_schedule" else None):
         orig = DF.build_kernel(kernel, two_operand_minmax=True)
-    finally:
-        DF._inner_step = study_step
     prog = _relabel_memory(orig)
     base = preset("H100").with_(**(knobs or {}))
     per_warp = -(-orig.n_regs * 32 // base.register_alloc_unit) * base.register_alloc_unit
@@ -169,8 +165,6 @@ def port_schedule_full(measured: str, out: str, jobs: int = 2) -> dict:
     """The port-schedule what-if on the whole simulated card (132 SMs, every ray) at the occupancy
     sweep's block counts: the study's step and port_schedule_step, both with MEASURED_KNOBS, and
     port_schedule_step alone on the first configuration; against the GPU's measured speed."""
-    from concurrent.futures import ProcessPoolExecutor
-
     meas = json.loads(Path(measured).read_text())
     full = json.loads(Path(out).read_text()) if Path(out).exists() else {}
     res = full.setdefault("occupancy", {})
@@ -178,14 +172,27 @@ def port_schedule_full(measured: str, out: str, jobs: int = 2) -> dict:
     todo.append((PORT_SCHEDULE_FULL[0][0], PORT_SCHEDULE_FULL[0][1], measured, None, "port_schedule"))
     name = lambda t: f"{t[0]}@{t[1]} {t[4]}" + (" + measured knobs" if t[3] else "")  # noqa: E731
     todo = [t for t in todo if name(t) not in res]
+
+    def gpu(t, rec):
+        rec["gpu_mrays_per_s"] = meas["configs"][f"{t[0]}@{t[1]}"]["mrays_per_s"]
+    _simulate_whatifs(todo, jobs, out, full, res, name, gpu)
+    return res
+
+
+def _simulate_whatifs(todo, jobs, out, full, res, name, add_gpu) -> None:
+    """simulate_one over `todo` in a process pool; each record, with the GPU's speed (add_gpu), goes into
+    res[name(task)] and `full` is written to `out` as it comes, so that an interrupted run resumes."""
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
     with ProcessPoolExecutor(jobs) as ex:
-        for t, (key_, rec) in zip(todo, ex.map(simulate_one, todo)):
-            rec["gpu_mrays_per_s"] = meas["configs"][key_]["mrays_per_s"]
+        futures = {ex.submit(simulate_one, t): t for t in todo}
+        for fut in as_completed(futures):
+            t, (_, rec) = futures[fut], fut.result()
+            add_gpu(t, rec)
             res[name(t)] = rec
             write_json_atomic(out, full)
             print(f"{name(t):60s} {rec['mrays_per_s']:8.1f} Mrays/s, GPU {rec['gpu_mrays_per_s']:.1f} "
                   f"({rec['mrays_per_s'] / rec['gpu_mrays_per_s'] - 1:+.1%}; {rec['sim_wall_s']:.0f} s)", flush=True)
-    return res
 
 
 def port_schedule_correlation(timing_measured: str, timing_ncu: str, out: str, kernels=None, jobs: int = 2,
@@ -193,8 +200,6 @@ def port_schedule_correlation(timing_measured: str, timing_ncu: str, out: str, k
     """The port-schedule what-if (with MEASURED_KNOBS) on the full-occupancy comparison's configurations
     of `kernels` (gpu_timing_correlation's: the whole card, every ray, the blocks per SM the driver
     reported): simulated Mrays/s against the measured one, by events and over ncu's kernel time."""
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-
     kernels = tuple(kernels or PORT_LOAD_SCHEDULE)
     meas = json.loads(Path(timing_measured).read_text())
     ncu = json.loads(Path(timing_ncu).read_text())
@@ -204,19 +209,12 @@ def port_schedule_correlation(timing_measured: str, timing_ncu: str, out: str, k
             for c in sorted(meas["configs"]) if c.split("/")[2] in kernels and c not in res]
     todo = [t for t in todo if not generations or int(t[0].split("/")[1]) in generations]
     todo.sort(key=lambda t: int(t[0].split("/")[1]))  # primary rays first
-    with ProcessPoolExecutor(jobs) as ex:
-        futures = {ex.submit(simulate_one, t): t for t in todo}
-        for fut in as_completed(futures):  # each record is kept as it comes: an interrupted run resumes
-            t, (_, rec) = futures[fut], fut.result()
-            m = meas["configs"][t[0]]
-            rec["gpu_mrays_per_s"] = m["mrays_per_s"]
-            if t[0] in ncu and m.get("kernel_ms"):
-                rec["gpu_mrays_per_s_kernel_time"] = m["mrays_per_s"] * m["kernel_ms"] / (
-                    ncu[t[0]]["gpu__time_duration.sum"] / 1e6)
-            res[t[0]] = rec
-            write_json_atomic(out, full)
-            print(f"{t[0]:32s} {rec['mrays_per_s']:8.1f} Mrays/s, GPU {rec['gpu_mrays_per_s']:.1f} "
-                  f"({rec['mrays_per_s'] / rec['gpu_mrays_per_s'] - 1:+.1%}; {rec['sim_wall_s']:.0f} s)", flush=True)
+
+    def gpu(t, rec):
+        m = meas["configs"][t[0]]
+        rec["gpu_mrays_per_s"] = m["mrays_per_s"]
+        rec["gpu_mrays_per_s_kernel_time"] = kernel_time_speed(m, ncu_derived(ncu[t[0]]))
+    _simulate_whatifs(todo, jobs, out, full, res, lambda t: t[0], gpu)
     return res
 
 
@@ -268,10 +266,8 @@ def port_schedule_table(res: dict, simulated: dict) -> str:
 
 def write_port_docs(doc: str, whatif: str, simulated: str) -> None:
     """Rewrite the port-schedule block of docs/hardware_correlation.md from the committed JSON."""
-    text = Path(doc).read_text()
-    i, j = text.index(PORT_DOC_BEGIN) + len(PORT_DOC_BEGIN), text.index(PORT_DOC_END)
-    table = port_schedule_table(json.loads(Path(whatif).read_text()), json.loads(Path(simulated).read_text()))
-    Path(doc).write_text(text[:i] + "\n" + table + "\n" + text[j:])
+    write_doc_block(doc, PORT_DOC_BEGIN, PORT_DOC_END, port_schedule_table(
+        json.loads(Path(whatif).read_text()), json.loads(Path(simulated).read_text())))
 
 
 def simulate(measured: str, out: str, jobs: int) -> None:
@@ -486,23 +482,20 @@ def ldc_whatif(measured: str, out: str, chain: int = 7) -> dict:
     pointer before the address; the lone warp's GPU / simulated time with and without it."""
     import traversal_programs.depth_first as DF
 
-    orig_step = DF._inner_step
+    study_step = DF._inner_step
 
     def step(b, r, nodes, n=0):
         t = b.mov(nodes)
         for _ in range(n):
             b.iadd(t, 0, out=t)
-        return orig_step(b, r, t)
+        return study_step(b, r, t)
 
     meas = json.loads(Path(measured).read_text())
     res = {}
-    try:
-        for n in (0, chain):
-            DF._inner_step = (lambda b, r, nodes, n=n: step(b, r, nodes, n))
+    for n in (0, chain):
+        with inner_step(lambda b, r, nodes, n=n: step(b, r, nodes, n)):
             single = simulate_single_programs(meas)
-            res[str(n)] = {c: (meas["single"][c]["kernel_ms"] - LAUNCH_OVERHEAD_MS) / v for c, v in single.items()}
-    finally:
-        DF._inner_step = orig_step
+        res[str(n)] = {c: (meas["single"][c]["kernel_ms"] - LAUNCH_OVERHEAD_MS) / v for c, v in single.items()}
     full = json.loads(Path(out).read_text())
     full["ldc_whatif"] = {"chain": chain, "gpu_over_sim_by_chain": res,
                           "ldc_cycles_measured": meas["latency"].get("lat_ldc")}
@@ -510,7 +503,7 @@ def ldc_whatif(measured: str, out: str, chain: int = 7) -> dict:
     return full["ldc_whatif"]
 
 
-def port_schedule_step(b, r, nodes, schedule: str = "split_child"):
+def port_schedule_step(b, r, nodes, schedule: str):
     """What-if on the program: the inner step in the order the CUDA port's sm_90 SASS runs it, with
     the same arithmetic as depth_first._inner_step (so the same spans and hits, bit for bit):
     - the node pointer reloaded from the constant bank (ldparam: the port's LDC) before the address;
@@ -595,6 +588,25 @@ PORT_LOAD_SCHEDULE = {"while_while": "together", "if_if": "together", "speculati
                       "dynamic_fetch_warp": "together", "dynamic_fetch_25": "together", "dynamic_fetch_50": "together",
                       "dynamic_fetch_75": "together"}
 
+def port_step(kernel: str):
+    """port_schedule_step with `kernel`'s load schedule, in _inner_step's signature."""
+    return lambda b, r, nodes: port_schedule_step(b, r, nodes, PORT_LOAD_SCHEDULE[kernel])
+
+
+@contextlib.contextmanager
+def inner_step(step):
+    """depth_first builds its programs with `step` as the inner step (None: the study's) inside the
+    block, and with the study's again after it (also in a pool's worker that runs other tasks next)."""
+    from traversal_programs import depth_first as DF
+
+    study_step = DF._inner_step
+    DF._inner_step = step or study_step
+    try:
+        yield
+    finally:
+        DF._inner_step = study_step
+
+
 # the preset knobs the device measured and the port-schedule what-if adds: a dependent constant-bank
 # load (lat_ldc, 34 cycles) and the loop benchmark's fitted branch costs (calibrate_branches)
 MEASURED_KNOBS = {"const_latency": 34, "taken_branch_latency": 14, "divergent_branch_latency": 20}
@@ -608,11 +620,9 @@ def port_schedule_whatif(measured: str, lone: str, out: str) -> dict:
 
     meas = json.loads(Path(measured).read_text())
     lw = json.loads(Path(lone).read_text())
-    orig_step = DF._inner_step
     res = {"knobs": MEASURED_KNOBS, "configs": {}}
-    try:
-        for program in ("study", "port_schedule"):
-            DF._inner_step = orig_step if program == "study" else port_schedule_step
+    for program in ("study", "port_schedule"):
+        with inner_step(port_step(KERNEL) if program == "port_schedule" else None):
             prog = DF.build_kernel(KERNEL, two_operand_minmax=True)
             for knobs in ({}, MEASURED_KNOBS):
                 cfg = preset("H100").with_(n_sm=1, **knobs)
@@ -630,8 +640,6 @@ def port_schedule_whatif(measured: str, lone: str, out: str) -> dict:
                     print(f"{c} {name:34s} {rec[name]['cycles_per_step']:6.1f} cycles per step (GPU "
                           f"{rec['gpu_cycles_per_step']:.1f}); warp cycles GPU / sim "
                           f"{gpu['warp_cycles'] / sim['warp_cycles']:.2f}", flush=True)
-    finally:
-        DF._inner_step = orig_step
     full = json.loads(Path(out).read_text()) if Path(out).exists() else {}
     full["lone_warp"] = res
     write_json_atomic(out, full)

@@ -137,10 +137,9 @@ def test_336_docs_block_is_up_to_date():
     """docs/hardware_correlation.md's generated block equals what the committed JSON gives
     (`python experiments/gpu_timing_correlation.py docs` rewrites it)."""
     text = (ROOT / "docs" / "hardware_correlation.md").read_text()
-    i, j = text.index(G.DOC_BEGIN) + len(G.DOC_BEGIN), text.index(G.DOC_END)
     expected = G.report_markdown(_load("timing_measured.json"), _load("timing_ncu.json"),
                                  _load("timing_simulated.json"))
-    assert text[i:j].strip() == expected.strip()
+    assert G.doc_block(text, G.DOC_BEGIN, G.DOC_END).strip() == expected.strip()
 
 
 def test_337_what_each_simulated_record_ran():

@@ -328,8 +328,7 @@ def test_353_the_simulated_side_is_reproduced(lone):
 
 def test_354_docs_table_is_up_to_date(lone):
     text = (ROOT / "docs" / "hardware_correlation.md").read_text()
-    i, j = text.index(OS.LONE_DOC_BEGIN) + len(OS.LONE_DOC_BEGIN), text.index(OS.LONE_DOC_END)
-    assert text[i:j].strip() == OS.region_table(lone).strip()
+    assert OS.doc_block(text, OS.LONE_DOC_BEGIN, OS.LONE_DOC_END).strip() == OS.region_table(lone).strip()
 
 
 @pytest.fixture(scope="module")
@@ -422,5 +421,5 @@ def test_358_the_full_occupancy_comparison_with_the_ports_schedule(port):
 
 def test_359_port_schedule_docs_block_is_up_to_date(port):
     text = (ROOT / "docs" / "hardware_correlation.md").read_text()
-    i, j = text.index(OS.PORT_DOC_BEGIN) + len(OS.PORT_DOC_BEGIN), text.index(OS.PORT_DOC_END)
-    assert text[i:j].strip() == OS.port_schedule_table(port, _load("timing_simulated.json")).strip()
+    assert OS.doc_block(text, OS.PORT_DOC_BEGIN, OS.PORT_DOC_END).strip() == \
+        OS.port_schedule_table(port, _load("timing_simulated.json")).strip()

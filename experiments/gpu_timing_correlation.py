@@ -64,6 +64,10 @@ COMPARED_SMS = (132, SIMULATED_SMS)
 # (12 FMNMX per child box; the study's Kepler form has 3-operand vmin/vmax: 8), so that the two sides
 # execute the same arithmetic instruction for instruction (depth_first.build_kernel)
 TWO_OPERAND_MINMAX = True
+# and the depth-first programs' inner step in the order nvcc schedules the ports' (depth_first.build_kernel's
+# port_schedule: the per-step LDC of the node pointer, the recomputed -(o * idir), each kernel's box-load order
+# read from its SASS); the records before it was adopted are timing_simulated_study_step.json's
+PORT_SCHEDULE = True
 # the committed measurement of batch tracing ran gpu_kernels.cu's earlier leaf collection, the while-while
 # loop batch.py had before its fix (append in the step that reaches a leaf); the port now has batch.py's
 # loop, but until it is measured again batch tracing is not re-simulated (set True with a new measurement)
@@ -891,7 +895,7 @@ def simulate_one(args) -> tuple:
                  "cycles_by_phase": {ph: sum(st.cycles for p2, st in run.launches if p2 == ph)
                                      for ph in ("collect", "compact", "intersect")}}
     else:
-        orig = DF.build_kernel(kernel, two_operand_minmax=TWO_OPERAND_MINMAX)
+        orig = DF.build_kernel(kernel, two_operand_minmax=TWO_OPERAND_MINMAX, port_schedule=PORT_SCHEDULE)
         prog = _relabel_memory(orig)
         bps = meas["blocks_per_sm"][kernel]
         cfg = scaled_preset(gpu_name, n_sm, bps, orig.n_regs)
@@ -906,9 +910,11 @@ def simulate_one(args) -> tuple:
     occ = stats[0].occupancy
     rec = sim_metrics(stats, progs, origs, len(idx) * full_sms / n_sm)
     rec |= {"gpu": gpu_name, "n_sm": n_sm, "full_sms": full_sms, "rays": int(len(idx)), "validated": True,
-            "two_operand_minmax": TWO_OPERAND_MINMAX,
+            "two_operand_minmax": TWO_OPERAND_MINMAX, "port_schedule": PORT_SCHEDULE and kernel not in BATCH,
             "config": {k: cfg.to_dict()[k] for k in ("alu_lanes_per_scheduler", "l2_bank_bytes_per_cycle",
-                                                      "dram_bytes_per_cycle", "registers_per_sm", "mshrs_per_sm")},
+                                                      "dram_bytes_per_cycle", "registers_per_sm", "mshrs_per_sm",
+                                                      "const_latency", "taken_branch_latency",
+                                                      "divergent_branch_latency")},
             "blocks_per_sm": occ["blocks_per_sm"], "theoretical_occupancy": occ["theoretical_occupancy"],
             "registers_sim": max(p.n_regs for p in origs), "sim_wall_s": time.time() - t0} | extra
     return key(scene, gen, kernel), rec

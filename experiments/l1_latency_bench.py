@@ -218,30 +218,47 @@ def l2_retention(cp, mod, n_sm: int, sink) -> dict:
 
 
 # ---------------------------------------------------------------------------------- simulator side
+# nvcc (sm_90) unrolls the chase loop 16 times, with 4-step remainder code (cuobjdump -sass of the kernel)
+UNROLL, REMAINDER_UNROLL = 16, 4
+
+
 def chase_program(width: int, path: str, iters: int = ITERS):
-    """The CUDA kernel in the simulator's ISA: the same per-lane chain and clock reads."""
+    """The CUDA kernel in the simulator's ISA: the same per-lane chain and clock reads, and its loop
+    as nvcc compiles it for sm_90: 16 loads per back-edge branch, the rest 4 per branch; per load one
+    IMAD.WIDE for a 4-B entry, IMAD.SHL + IMAD.WIDE and two LOP3 for a 16-B one (here imad, or
+    shl + imad and xor(xor(v0, v1), xor(v2, v3)): two dependent levels either way)."""
     from simt_sim.builder import KernelBuilder
 
+    if iters % REMAINDER_UNROLL:
+        raise ValueError(f"iters must be a multiple of {REMAINDER_UNROLL}, got {iters}")
     b = KernelBuilder(f"chase{width}_{path}")
     table, start, spans = b.param("table"), b.param("start"), b.param("spans")
     space = "ro" if path == "l1" else "global"  # global loads are not cached in L1 for the l2 path (config)
     gt = b.global_thread_id()
     p = b.ld("global", b.imad(gt, 4, start))
+
+    def one_load():
+        with b.scope():
+            if width == 4:
+                b.ld(space, b.imad(p, 4, table), out=p)
+            else:
+                v = b.ld(space, b.imad(b.shl(p, 2), 4, table), width=4)
+                b.xor(b.xor(v[0], v[1]), b.xor(v[2], v[3]), out=p)
+
     t0 = None
     for phase in range(2):
         if phase == 1:
             b.barrier()
             t0 = b.s2r("clock")
         i = b.mov(0)
-        with b.while_(lambda: b.isetp("lt", i, iters)):
-            with b.scope():
-                addr = b.imad(p, width, table)
-                if width == 4:
-                    b.ld(space, addr, out=p)
-                else:
-                    v = b.ld(space, addr, width=4)
-                    b.xor(b.xor(v[0], v[1]), b.xor(v[2], v[3]), out=p)
-            b.iadd(i, 1, out=i)
+        main = iters - iters % UNROLL
+        for bound, unroll in ((main, UNROLL), (iters, REMAINDER_UNROLL)):
+            if bound == (0 if unroll == UNROLL else main):
+                continue
+            with b.while_(lambda bound=bound: b.isetp("lt", i, bound)):
+                for _ in range(unroll):
+                    one_load()
+                b.iadd(i, unroll, out=i)
     b.barrier()
     t1 = b.s2r("clock")
     lane = b.s2r("laneid")

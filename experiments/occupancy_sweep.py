@@ -127,7 +127,9 @@ def measure(data_dir: str, out_path: str, cubin: str) -> None:
 def simulate_one(args) -> tuple:
     cfg_key, k, measured_path = args[:3]
     knobs = args[3] if len(args) > 3 else None  # preset overrides for a what-if
-    step = args[4] if len(args) > 4 else "study"  # "port_schedule": port_schedule_step (a what-if)
+    # "port_schedule": depth_first's port_schedule=True, as the H100 correlation builds the programs;
+    # "study": the study's step order (the what-ifs before it was adopted)
+    step = args[4] if len(args) > 4 else "port_schedule"
     from simt_sim.config import preset
     from traversal_programs import depth_first as DF
     from traversal_programs.study import check_hits, prepare
@@ -139,8 +141,7 @@ def simulate_one(args) -> tuple:
     r = work.rays(0, int(gen))
     if digest(r.rays, r.reference.t, r.reference.tri) != meas["scenes"][scene][f"digest_rays{gen}"]:
         raise RuntimeError(f"{cfg_key}: rays differ from the device's")
-    with inner_step(port_step(kernel) if step == "port_schedule" else None):
-        orig = DF.build_kernel(kernel, two_operand_minmax=True)
+    orig = DF.build_kernel(kernel, two_operand_minmax=True, port_schedule=step == "port_schedule")
     prog = _relabel_memory(orig)
     base = preset("H100").with_(**(knobs or {}))
     per_warp = -(-orig.n_regs * 32 // base.register_alloc_unit) * base.register_alloc_unit
@@ -163,14 +164,15 @@ PORT_SCHEDULE_FULL = (("sibenik/1/persistent", 32), ("conference/1/persistent", 
 
 def port_schedule_full(measured: str, out: str, jobs: int = 2) -> dict:
     """The port-schedule what-if on the whole simulated card (132 SMs, every ray) at the occupancy
-    sweep's block counts: the study's step and port_schedule_step, both with MEASURED_KNOBS, and
-    port_schedule_step alone on the first configuration; against the GPU's measured speed."""
+    sweep's block counts: the study's step and the port's (depth_first's port_schedule), both with
+    MEASURED_KNOBS, and the port's alone (BEFORE_KNOBS) on the first configuration; against the GPU's
+    measured speed. (The committed records ran the port's step before it had its three FMULs.)"""
     meas = json.loads(Path(measured).read_text())
     full = json.loads(Path(out).read_text()) if Path(out).exists() else {}
     res = full.setdefault("occupancy", {})
     todo = [(c, k, measured, MEASURED_KNOBS, step) for step in ("port_schedule", "study") for c, k in PORT_SCHEDULE_FULL]
-    todo.append((PORT_SCHEDULE_FULL[0][0], PORT_SCHEDULE_FULL[0][1], measured, None, "port_schedule"))
-    name = lambda t: f"{t[0]}@{t[1]} {t[4]}" + (" + measured knobs" if t[3] else "")  # noqa: E731
+    todo.append((PORT_SCHEDULE_FULL[0][0], PORT_SCHEDULE_FULL[0][1], measured, BEFORE_KNOBS, "port_schedule"))
+    name = lambda t: f"{t[0]}@{t[1]} {t[4]}" + (" + measured knobs" if t[3] == MEASURED_KNOBS else "")  # noqa: E731
     todo = [t for t in todo if name(t) not in res]
 
     def gpu(t, rec):
@@ -200,7 +202,9 @@ def port_schedule_correlation(timing_measured: str, timing_ncu: str, out: str, k
     """The port-schedule what-if (with MEASURED_KNOBS) on the full-occupancy comparison's configurations
     of `kernels` (gpu_timing_correlation's: the whole card, every ray, the blocks per SM the driver
     reported): simulated Mrays/s against the measured one, by events and over ncu's kernel time."""
-    kernels = tuple(kernels or PORT_LOAD_SCHEDULE)
+    from traversal_programs import depth_first as DF
+
+    kernels = tuple(kernels or DF.PORT_LOAD_SCHEDULE)
     meas = json.loads(Path(timing_measured).read_text())
     ncu = json.loads(Path(timing_ncu).read_text())
     full = json.loads(Path(out).read_text()) if Path(out).exists() else {}
@@ -270,12 +274,15 @@ def write_port_docs(doc: str, whatif: str, simulated: str) -> None:
         json.loads(Path(whatif).read_text()), json.loads(Path(simulated).read_text())))
 
 
-def simulate(measured: str, out: str, jobs: int) -> None:
+def simulate(measured: str, out: str, jobs: int, only: list[str] | None = None) -> None:
+    """The sweep's configurations (those whose key contains one of `only`, if given) on the whole
+    simulated card, into `out` (resumes: configurations already there are skipped)."""
     from concurrent.futures import ProcessPoolExecutor
 
     meas = json.loads(Path(measured).read_text())
     res = json.loads(Path(out).read_text()) if Path(out).exists() else {}
-    todo = [(c.split("@")[0], v["blocks_per_sm"], measured) for c, v in meas["configs"].items() if c not in res]
+    todo = [(c.split("@")[0], v["blocks_per_sm"], measured) for c, v in meas["configs"].items()
+            if c not in res and (not only or any(o in c for o in only))]
     # the cheap ones (high occupancy) first
     todo.sort(key=lambda t: -t[1])
     with ProcessPoolExecutor(jobs) as ex:
@@ -340,11 +347,14 @@ def simulate_single(measured: str, out: str, branch_latency: int | None = None, 
         if only_1x32 and not c.endswith("@1x32"):
             continue
         cfg = preset("H100").with_(n_sm=1)
+        whatif = branch_latency is not None or bool(knobs)
+        if whatif:  # the what-ifs of the study's step on the preset before it had the measured knobs
+            cfg = cfg.with_(**BEFORE_KNOBS)
         if branch_latency is not None:
             cfg = cfg.with_(branch_latency=branch_latency)
         if knobs:
             cfg = cfg.with_(**knobs)
-        st, chk = _lone_warp_launch(c, m, cfg)
+        st, chk = _lone_warp_launch(c, m, cfg, port_schedule=not whatif)
         states = {}
         for per_region in st.warp_states.values():
             for k_, v_ in per_region.items():
@@ -503,59 +513,6 @@ def ldc_whatif(measured: str, out: str, chain: int = 7) -> dict:
     return full["ldc_whatif"]
 
 
-def port_schedule_step(b, r, nodes, schedule: str):
-    """What-if on the program: the inner step in the order the CUDA port's sm_90 SASS runs it, with
-    the same arithmetic as depth_first._inner_step (so the same spans and hits, bit for bit):
-    - the node pointer reloaded from the constant bank (ldparam: the port's LDC) before the address;
-    - the three box loads as nvcc schedules them (PORT_LOAD_SCHEDULE, read from the SASS by
-      load_schedule): "together" (all three, then the arithmetic) or "split_child" (the first child's
-      x / y box and its arithmetic, then the second child's box and the z slabs: nvcc reuses the
-      registers, so two L1 round trips per step);
-    - the pop (predicated) before the child indices, which are loaded only for lanes that hit a child.
-    The port's three FMULs per step (it recomputes -o * 1/d) are left out."""
-    from traversal_programs import depth_first as DF
-
-    if schedule not in ("together", "split_child"):
-        raise ValueError(f"unknown load schedule {schedule!r}")
-    ix, iy, iz = r.idir
-    nx, ny, nz = r.nood
-    with b.scope():
-        base = b.param("nodes")  # the port's per-step LDC of the node pointer
-        addr = b.imad(r.node, 64, base)
-        boxes = [b.ld("ro", addr, width=4)]  # c0.lo.x c0.hi.x c0.lo.y c0.hi.y
-        if schedule == "together":
-            boxes.append(b.ld("ro", addr, offset=16, width=4))  # c1.lo.x c1.hi.x c1.lo.y c1.hi.y
-            n2 = b.ld("ro", addr, offset=32, width=4)  # c0.lo.z c0.hi.z c1.lo.z c1.hi.z
-        xy = []
-        for k in range(2):
-            if k == 1 and schedule == "split_child":  # the second child's box and the z slabs, after the first's x / y
-                boxes.append(b.ld("ro", addr, offset=16, width=4))
-                n2 = b.ld("ro", addr, offset=32, width=4)
-            n = boxes[k]
-            lox, hix = b.ffma(n[0], ix, nx), b.ffma(n[1], ix, nx)
-            loy, hiy = b.ffma(n[2], iy, ny), b.ffma(n[3], iy, ny)
-            xy.append((b.imax(b.fmin(lox, hix), b.fmin(loy, hiy)), b.imin(b.fmax(lox, hix), b.fmax(loy, hiy))))
-        spans = []
-        for k, (lo_xy, hi_xy) in enumerate(xy):
-            loz, hiz = b.ffma(n2[2 * k], iz, nz), b.ffma(n2[2 * k + 1], iz, nz)
-            cmin = b.imax(lo_xy, b.imax(b.imin(loz, hiz), r.tmin))
-            cmax = b.imin(hi_xy, b.imin(b.imax(loz, hiz), r.hit_t))
-            b.fmul(cmax, DF.EXIT_SCALE, out=cmax)
-            spans.append((cmin, cmax))
-        (c0min, c0max), (c1min, c1max) = spans
-        tc0 = b.fsetp("ge", c0max, c0min)
-        tc1 = b.fsetp("ge", c1max, c1min)
-        none = b.por(tc0, tc1)  # (named as in _inner_step: "not none hit")
-        DF._pop(b, r, r.node, guard=~none)
-        ch = b.ld("ro", addr, offset=48, width=2, guard=none)  # child0 child1, for lanes that hit a child
-        swap = b.fsetp("lt", c1min, c0min)
-        both = b.pand(tc0, tc1)
-        first1 = b.por(b.pand(both, swap), ~tc0)
-        b.sel(first1, ch[1], ch[0], out=r.node, guard=none)
-        other = b.sel(first1, ch[0], ch[1])
-        DF._push(b, r, other, guard=both)
-
-
 def load_schedule(rows) -> str:
     """The box-load schedule of a kernel's inner step in its SASS (sass_source_rows of an ncu source
     page): from the step's LDC of the node pointer (c[0x0][0x218]) to its first FSETP, which of the
@@ -580,19 +537,6 @@ def load_schedule(rows) -> str:
     raise ValueError(f"unrecognised load schedule {order}")
 
 
-# each kernel's box-load schedule in its sm_90 SASS (test_355 reads them from sass_source_counters.tgz; before
-# the speculative loop's reconvergence fix, speculative_1 and dynamic_fetch_warp loaded the z slabs after the
-# x / y arithmetic: sass_source_counters_before_reconvergence.tgz)
-PORT_LOAD_SCHEDULE = {"while_while": "together", "if_if": "together", "speculative_1": "together",
-                      "speculative_2": "together", "speculative_3": "together", "persistent": "split_child",
-                      "dynamic_fetch_warp": "together", "dynamic_fetch_25": "together", "dynamic_fetch_50": "together",
-                      "dynamic_fetch_75": "together"}
-
-def port_step(kernel: str):
-    """port_schedule_step with `kernel`'s load schedule, in _inner_step's signature."""
-    return lambda b, r, nodes: port_schedule_step(b, r, nodes, PORT_LOAD_SCHEDULE[kernel])
-
-
 @contextlib.contextmanager
 def inner_step(step):
     """depth_first builds its programs with `step` as the inner step (None: the study's) inside the
@@ -607,14 +551,18 @@ def inner_step(step):
         DF._inner_step = study_step
 
 
-# the preset knobs the device measured and the port-schedule what-if adds: a dependent constant-bank
-# load (lat_ldc, 34 cycles) and the loop benchmark's fitted branch costs (calibrate_branches)
+# the preset knobs the device measured, which the port-schedule what-if added and the H100 / H200 presets now
+# have: a dependent constant-bank load (lat_ldc, 34 cycles) and the loop benchmark's fitted branch costs
+# (calibrate_branches); BEFORE_KNOBS: the presets before (alu_latency / branch_latency for all three)
 MEASURED_KNOBS = {"const_latency": 34, "taken_branch_latency": 14, "divergent_branch_latency": 20}
+BEFORE_KNOBS = {k: 0 for k in MEASURED_KNOBS}
 
 
 def port_schedule_whatif(measured: str, lone: str, out: str) -> dict:
-    """The lone warps again, with the study's step and with port_schedule_step, on the H100 preset and
-    on it with MEASURED_KNOBS: cycles per inner step and the launch's time, against the GPU's."""
+    """The lone warps again, with the study's step and with the port's (depth_first's port_schedule), on
+    the H100 preset before it had the measured knobs (BEFORE_KNOBS) and with them (MEASURED_KNOBS): cycles
+    per inner step and the launch's time, against the GPU's. (The committed records ran the port's step
+    before it had its three FMULs.)"""
     from simt_sim.config import preset
     from traversal_programs import depth_first as DF
 
@@ -622,33 +570,33 @@ def port_schedule_whatif(measured: str, lone: str, out: str) -> dict:
     lw = json.loads(Path(lone).read_text())
     res = {"knobs": MEASURED_KNOBS, "configs": {}}
     for program in ("study", "port_schedule"):
-        with inner_step(port_step(KERNEL) if program == "port_schedule" else None):
-            prog = DF.build_kernel(KERNEL, two_operand_minmax=True)
-            for knobs in ({}, MEASURED_KNOBS):
-                cfg = preset("H100").with_(n_sm=1, **knobs)
-                name = program + (" + measured knobs" if knobs else "")
-                for c in lw["configs"]:
-                    st, chk = _lone_warp_launch(c, meas["single"][c], cfg)
-                    sim = sim_region_cycles(st, prog)
-                    gpu = lw["configs"][c]["gpu"]
-                    rec = res["configs"].setdefault(c, {"gpu_cycles_per_step": gpu["regions"]["traversal"]["cycles"]
-                                                        / gpu["steps"], "gpu_warp_cycles": gpu["warp_cycles"]})
-                    rec[name] = {"cycles_per_step": sim["regions"]["traversal"]["cycles"] / sim["steps"],
-                                 "warp_cycles": sim["warp_cycles"], "warp_insts": st.total("warp_insts"),
-                                 "traversal_insts_per_step": sim["regions"]["traversal"]["warp_insts"] / sim["steps"],
-                                 "validated": chk["validated"]}
-                    print(f"{c} {name:34s} {rec[name]['cycles_per_step']:6.1f} cycles per step (GPU "
-                          f"{rec['gpu_cycles_per_step']:.1f}); warp cycles GPU / sim "
-                          f"{gpu['warp_cycles'] / sim['warp_cycles']:.2f}", flush=True)
+        prog = DF.build_kernel(KERNEL, two_operand_minmax=True, port_schedule=program == "port_schedule")
+        for knobs in (BEFORE_KNOBS, MEASURED_KNOBS):
+            cfg = preset("H100").with_(n_sm=1, **knobs)
+            name = program + (" + measured knobs" if knobs == MEASURED_KNOBS else "")
+            for c in lw["configs"]:
+                st, chk = _lone_warp_launch(c, meas["single"][c], cfg, port_schedule=program == "port_schedule")
+                sim = sim_region_cycles(st, prog)
+                gpu = lw["configs"][c]["gpu"]
+                rec = res["configs"].setdefault(c, {"gpu_cycles_per_step": gpu["regions"]["traversal"]["cycles"]
+                                                    / gpu["steps"], "gpu_warp_cycles": gpu["warp_cycles"]})
+                rec[name] = {"cycles_per_step": sim["regions"]["traversal"]["cycles"] / sim["steps"],
+                             "warp_cycles": sim["warp_cycles"], "warp_insts": st.total("warp_insts"),
+                             "traversal_insts_per_step": sim["regions"]["traversal"]["warp_insts"] / sim["steps"],
+                             "validated": chk["validated"]}
+                print(f"{c} {name:34s} {rec[name]['cycles_per_step']:6.1f} cycles per step (GPU "
+                      f"{rec['gpu_cycles_per_step']:.1f}); warp cycles GPU / sim "
+                      f"{gpu['warp_cycles'] / sim['warp_cycles']:.2f}", flush=True)
     full = json.loads(Path(out).read_text()) if Path(out).exists() else {}
     full["lone_warp"] = res
     write_json_atomic(out, full)
     return res
 
 
-def _lone_warp_launch(c: str, m: dict, cfg):
+def _lone_warp_launch(c: str, m: dict, cfg, port_schedule: bool = True):
     """One measured lone-warp launch `c` (record m: grid, block, rays) on a simulated config; returns
-    (KernelStats, hit check). The program is depth_first's as built now (what-ifs patch its builder)."""
+    (KernelStats, hit check). The program is depth_first's in the two-operand form and, with
+    port_schedule, the port's step order (what-ifs may patch its builder's inner step)."""
     from traversal_programs import depth_first as DF
     from traversal_programs.study import prepare
 
@@ -656,7 +604,7 @@ def _lone_warp_launch(c: str, m: dict, cfg):
     work = prepare(scene, WIDTH, HEIGHT, 1, 1)
     gr = work.rays(0, int(gen))
     n = m["rays"]
-    prog = DF.build_kernel(kernel, two_operand_minmax=True)
+    prog = DF.build_kernel(kernel, two_operand_minmax=True, port_schedule=port_schedule)
     dev = warm_device(cfg)
     addrs = DF.upload_scene(dev, work.bvh)
     args = dict(addrs, rays=dev.upload(gr.rays[:n]), results=dev.malloc(8 * n), n_rays=n,
@@ -671,11 +619,12 @@ def _lone_warp_launch(c: str, m: dict, cfg):
 
 
 def simulate_single_programs(meas: dict) -> dict:
-    """Simulated ms of the 1x32 lone-warp launches with the programs as depth_first builds them now."""
+    """Simulated ms of the 1x32 lone-warp launches with the study's step as depth_first builds it now
+    (ldc_whatif patches it), on the preset before it had the measured knobs."""
     from simt_sim.config import preset
 
-    return {c: _lone_warp_launch(c, m, preset("H100").with_(n_sm=1))[0].time_s * 1e3
-            for c, m in meas["single"].items() if c.endswith("@1x32")}
+    return {c: _lone_warp_launch(c, m, preset("H100").with_(n_sm=1, **BEFORE_KNOBS), port_schedule=False)[0].time_s
+            * 1e3 for c, m in meas["single"].items() if c.endswith("@1x32")}
 
 
 BRANCH_SWEEP = (("sibenik/1/persistent", 2), ("sibenik/1/persistent", 32), ("conference/1/persistent", 32),
@@ -868,7 +817,8 @@ def lone_warp_regions(measured: str, tgz: str, out: str) -> dict:
     """Where one warp's time goes, by program region, on the GPU (ncu's per-instruction warp-state
     samples of experiments/gpu_single_warp_profile.sh, in `tgz`, scaled to the profiled launch's warp
     cycles) and in the simulator (per-instruction warp cycles of the same launch): cycles per region,
-    per inner step and per instruction."""
+    per inner step and per instruction. The simulated program is the correlation's (the port's step
+    order: depth_first's port_schedule) on the H100 preset as it is."""
     import tarfile
     import tempfile
 
@@ -876,8 +826,8 @@ def lone_warp_regions(measured: str, tgz: str, out: str) -> dict:
     from traversal_programs import depth_first as DF
 
     meas = json.loads(Path(measured).read_text())
-    res = {"source": Path(tgz).name, "configs": {}}
-    prog = DF.build_kernel(KERNEL, two_operand_minmax=True)
+    res = {"source": Path(tgz).name, "port_schedule": True, "configs": {}}
+    prog = DF.build_kernel(KERNEL, two_operand_minmax=True, port_schedule=True)
     with tempfile.TemporaryDirectory() as tmp:
         with tarfile.open(tgz) as tf:
             tf.extractall(tmp, filter="data")
@@ -968,7 +918,7 @@ def main(argv=None) -> int:
         return p_
 
     cmd("measure", "data", "out", cubin=True)
-    cmd("simulate", "measured", "out", jobs=True)
+    cmd("simulate", "measured", "out", jobs=True).add_argument("--only", nargs="*")
     cmd("measure-single", "data", "out", cubin=True)
     cmd("measure-latency", "out", cubin=True)
     cmd("measure-loop", "out", cubin=True)
@@ -1011,7 +961,7 @@ def main(argv=None) -> int:
         else:
             simulate_single(a.measured, a.out)
     elif a.cmd == "simulate":
-        simulate(a.measured, a.out, a.jobs)
+        simulate(a.measured, a.out, a.jobs, a.only)
     elif a.cmd == "port-schedule-whatif":
         port_schedule_whatif(a.measured, a.lone, a.out)
     elif a.cmd == "port-schedule-full":

@@ -129,11 +129,11 @@ class GPUConfig:
     sfu_latency: int = 36
     branch_latency: int = 4
     # a warp's next issue after a bra that jumps (all its active lanes take it) / that splits the warp;
-    # 0: branch_latency (no preset sets them yet: docs/hardware_correlation.md measures the H100's)
+    # 0: branch_latency (the H100 and H200 presets set them from the device's measurements)
     taken_branch_latency: int = 0
     divergent_branch_latency: int = 0
-    # ldparam (a kernel parameter from the constant bank); 0: alu_latency (no preset sets it: the H100's
-    # dependent LDC measures 34 cycles, docs/hardware_correlation.md)
+    # ldparam (a kernel parameter from the constant bank); 0: alu_latency (the H100 and H200 presets: the
+    # dependent LDC the device measured, 34 cycles, docs/hardware_correlation.md)
     const_latency: int = 0
     barrier_latency: int = 4
     shared_latency: int = 50
@@ -334,6 +334,12 @@ H100 = GPUConfig(
     alu_lanes_per_scheduler=24.0, sfu_lanes_per_scheduler=4.0, ldst_lanes_per_scheduler=8.0,
     registers_per_sm=65536, max_registers_per_thread=255, register_alloc_unit=256, shared_per_sm=64 * 1024,
     alu_latency=4, mul_latency=4, sfu_latency=16, branch_latency=4,
+    # measured on the device machine (results/h100/occupancy_measured.json): a dependent LDC of a kernel
+    # parameter 34.0 cycles ("latency" lat_ldc, H100); a rolled loop's VIADD-FFMA-ISETP-BRA iteration 28
+    # cycles with the branch taken, fitted by taken 14 (occupancy_sweep.py calibrate-branches,
+    # occupancy_simulated_study_step.json "branch_calibration"), and its per-lane trip counts by divergent 20
+    # (fit error 0.0002; the loop ran on the H200, the same GH100 SM)
+    const_latency=34, taken_branch_latency=14, divergent_branch_latency=20,
     core_mhz=1980.0, dram_mhz=2619.0,  # boost clock; HBM3 5120-bit: 3.35 TB/s [NV-H]
     # L1 in 32-B lines: Volta+ L1 tags 128-B lines but fills and returns 32-B sectors; a request costs its
     # scheduler's load/store unit one cycle per sector, i.e. 4 sectors (128 B) per SM cycle, as measured on the

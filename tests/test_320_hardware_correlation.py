@@ -130,22 +130,28 @@ def test_326_divergent_load_latency_in_the_h100_model():
     def cycles(lines, warps, **cfg):
         return LB.simulate_one("H100", 4, lines, warps, "l1", iters=520, **cfg)
 
+    # the chase loop as nvcc compiles it: 16 loads per back-edge branch (520 = 32 x 16 + 2 x 4)
+    ins = [i.op for i in LB.chase_program(4, "l1", 520).instructions()]
+    assert ins.count("ld.ro") == 2 * 16 + 2 * 4  # the warm-up and the timed pass
     # one warp: 36-cycle L1 hit + 2.28 per further line, rounded up to the cycle when the loaded
     # register is ready, + the address imad (4): 1 line -> 36 + 4 = 40; 8 lines -> ceil(36 + 7 x
-    # 2.28 = 51.96) + 4 = 56; 32 lines -> ceil(36 + 31 x 2.28 = 106.68) + 4 = 111
-    assert [cycles(k, 1) for k in (1, 8, 32)] == [40.0, 56.0, 111.0]
+    # 2.28 = 51.96) + 4 = 56; 32 lines -> ceil(36 + 31 x 2.28 = 106.68) + 4 = 111; the loop control
+    # hides behind the chain, except with 1-line requests for the preset's taken branch (14 cycles,
+    # measured): 26 cycles per 520-load span (0 with a taken branch at branch_latency, 4)
+    assert [cycles(k, 1, taken_branch_latency=0) for k in (1, 8, 32)] == [40.0, 56.0, 111.0]
+    assert [cycles(k, 1) * 520 for k in (1, 8, 32)] == [520 * 40 + 26, 520 * 56, 520 * 111]
     # 32 warps of 32-line requests: the SM's one tag stage, 32 x 32 lines = 1024 cycles per round
     # (the four schedulers' load/store units, a sector per cycle each, would allow 256)
     assert 1020 <= cycles(32, 32) <= 1026
     # without the tag stage (Fermi/Kepler presets have none) the schedulers' LSUs bound it: 8 warps
     # per scheduler x 32 sectors = 256 cycles per round
     assert 256 <= cycles(32, 32, l1_tag_cycles_per_line=0.0) <= 264
-    # 32 warps of 1-line requests under round robin: issue-bound, 8 warps x 6 instructions per
-    # iteration (isetp, bra, imad, ld, iadd, bra) = 48 cycles per round (the tag stage needs 32);
-    # GTO (the preset's policy) lets the oldest warps run ahead and all reach their loads together,
-    # so it hides less latency
+    # 32 warps of 1-line requests: neither issue (8 warps x (2 + 2 / 16) instructions = 17 cycles per
+    # round) nor the tag stage (32 lines: 32 cycles) reaches the one warp's 40-cycle chain, so about
+    # 41 under either policy (with a branch per load, as the simulated loop had before it was unrolled
+    # like nvcc's, round robin was issue-bound at 48 and GTO 70.8)
     lrr, gto = cycles(1, 32, policy="lrr"), cycles(1, 32, policy="gto")
-    assert 48 <= lrr < 49 and gto > 1.5 * lrr
+    assert 40 < lrr < 42 and 40 < gto < 42
 
 
 def test_327_divergent_loads_measured_on_the_gpu():
@@ -178,17 +184,22 @@ def test_327_divergent_loads_measured_on_the_gpu():
     # within 2% under load (32 warps per SM), and within 3 cycles for one warp alone
     for width, lines in ((4, 4), (4, 8), (4, 16), (4, 32), (16, 8), (16, 16), (16, 32)):
         assert sim(width, lines, 32) == pytest.approx(gpu(width, lines, 32), rel=0.02)
-    for width, lines in ((4, 1), (4, 2), (4, 4), (4, 8), (4, 16), (4, 32), (16, 4), (16, 8), (16, 16), (16, 32)):
-        assert abs(sim(width, lines, 1) - gpu(width, lines, 1)) <= 3.0
+    for width, lines in ((4, 1), (4, 2), (4, 4), (4, 8), (4, 16), (4, 32)):
+        assert abs(sim(width, lines, 1) - gpu(width, lines, 1)) <= 1.2
+    # 16-B loads: one warp 3.5-4.2 cycles faster than the GPU whatever the lines (the GPU's 128-bit load
+    # costs about 4 cycles more than its 4-B one; the model's L1 has one hit latency)
+    for lines in (4, 8, 16, 32):
+        assert -4.3 <= sim(16, lines, 1) - gpu(16, lines, 1) <= -3.4, lines
     # before the tag stage (one sector per scheduler per cycle) 32-line requests under load ran 3.9x
     # too fast (262 against 1024 cycles); now 1024
     assert sim(4, 32, 32) == pytest.approx(1024, rel=0.005)
     # known misses, kept visible: 16-B loads of 4 lines per request at 32 warps (sector-bound in the
-    # model: 8 warps x 16 sectors per scheduler = 128 + latency, 144 against 130), 1-line requests at
-    # 32 warps (GTO hides less than the GPU's scheduler: test_326), and the L2 path, where one SM with
-    # 1/132 of the L2 banks is up to 2.6x slower than all 132 SMs reading the same 64 KB
+    # model: 8 warps x 16 sectors per scheduler = 128 + latency, 144.8 against 130), 1-line requests at
+    # 32 warps (41.1 against 49.1: the GPU queues more than the model's tag stage; test_326), and the
+    # L2 path, where one SM with 1/132 of the L2 banks is up to 2.6x slower than all 132 SMs reading
+    # the same 64 KB
     assert sim(16, 4, 32) / gpu(16, 4, 32) == pytest.approx(1.11, abs=0.03)
-    assert sim(4, 1, 32) / gpu(4, 1, 32) > 1.4
+    assert sim(4, 1, 32) / gpu(4, 1, 32) == pytest.approx(0.84, abs=0.01)
     assert sim(4, 32, 32, "l2") / gpu(4, 32, 32, "l2") > 2.0
     # the committed simulation is what the simulator gives now (one warp, exact)
     assert LB.simulate_one("H200", 4, 8, 1, "l1") == sim(4, 8, 1) == 56.0

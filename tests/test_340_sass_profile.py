@@ -87,7 +87,7 @@ def test_344_where_the_gpus_extra_instructions_are(prof):
     the compare)."""
     sim, run = prof["simulated"], prof["run"]["source"]
     assert len(sim) >= 12
-    simulated = _load("timing_simulated.json")
+    simulated = _load("timing_simulated_study_step.json")
     for k, s in sim.items():
         g = run[k]
         assert g["classes"]["slab_minmax"] == s["classes"]["slab_minmax"], k
@@ -99,11 +99,12 @@ def test_344_where_the_gpus_extra_instructions_are(prof):
 
 
 import occupancy_sweep as OS  # noqa: E402
+from traversal_programs import depth_first as DF  # noqa: E402
 
 
 @pytest.fixture(scope="module")
 def occ():
-    return _load("occupancy_measured.json"), _load("occupancy_simulated.json")
+    return _load("occupancy_measured.json"), _load("occupancy_simulated_study_step.json")
 
 
 def test_345_the_primary_ray_error_is_largest_at_low_occupancy(occ):
@@ -131,7 +132,7 @@ def test_345_the_primary_ray_error_is_largest_at_low_occupancy(occ):
     assert g["sibenik/1/persistent@16"]["mrays_per_s"] > g["sibenik/1/persistent@32"]["mrays_per_s"]
     assert sim["sibenik/1/persistent@16"]["mrays_per_s"] > sim["sibenik/1/persistent@32"]["mrays_per_s"]
     # 32 blocks per SM is the committed full-occupancy simulation of the persistent kernel
-    full = _load("timing_simulated.json")
+    full = _load("timing_simulated_study_step.json")
     for c in ("sibenik/1/persistent", "sibenik/3/persistent", "conference/1/persistent"):
         assert sim[f"{c}@32"]["mrays_per_s"] == pytest.approx(full[f"{c}@132"]["mrays_per_s"], rel=1e-12)
 
@@ -251,7 +252,7 @@ def test_350_the_ports_in_loop_pointer_reload_is_on_a_lone_warps_critical_path(o
 
 @pytest.fixture(scope="module")
 def lone():
-    return json.loads((RESULTS / "lone_warp_regions.json").read_text())
+    return json.loads((RESULTS / "lone_warp_regions_study_step.json").read_text())
 
 
 def test_351_the_lone_warps_gap_is_in_the_traversal_step(lone):
@@ -294,7 +295,7 @@ def test_351_the_lone_warps_gap_is_in_the_traversal_step(lone):
 
 
 def test_352_the_gpu_side_is_recomputed_from_the_committed_profile(lone, tmp_path):
-    """The GPU columns of lone_warp_regions.json follow from the committed ncu CSVs alone."""
+    """The GPU columns of lone_warp_regions_study_step.json follow from the committed ncu CSVs alone."""
     import tarfile
     with tarfile.open(RESULTS / "ncu" / lone["source"]) as tf:
         tf.extractall(tmp_path, filter="data")
@@ -314,15 +315,21 @@ def _no_sibenik():
 
 
 @pytest.mark.skipif(_no_sibenik(), reason="the shared Sibenik scene is absent (set SIMT_SIM_SCENES)")
-def test_353_the_simulated_side_is_reproduced(lone):
-    """The simulator's per-instruction warp cycles of the lone warp, run again, equal the committed ones."""
+@pytest.mark.parametrize("name, port_schedule", [("lone_warp_regions_study_step.json", False),
+                                                 ("lone_warp_regions.json", True)])
+def test_353_the_simulated_side_is_reproduced(name, port_schedule):
+    """The simulator's per-instruction warp cycles of the lone warp, run again, equal the committed ones:
+    the diagnosis' (the study's step on the H100 preset before it had the measured knobs) and the
+    adopted model's (the port's step, the preset as it is)."""
     from simt_sim.config import preset
     from traversal_programs import depth_first as DF
 
+    lone = json.loads((RESULTS / name).read_text())
     meas = json.loads((RESULTS / "occupancy_measured.json").read_text())
     c = "sibenik/1/persistent@1x32"
-    st, _ = OS._lone_warp_launch(c, meas["single"][c], preset("H100").with_(n_sm=1))
-    sim = OS.sim_region_cycles(st, DF.build_kernel(OS.KERNEL, two_operand_minmax=True))
+    cfg = preset("H100").with_(n_sm=1, **({} if port_schedule else OS.BEFORE_KNOBS))
+    st, _ = OS._lone_warp_launch(c, meas["single"][c], cfg, port_schedule=port_schedule)
+    sim = OS.sim_region_cycles(st, DF.build_kernel(OS.KERNEL, two_operand_minmax=True, port_schedule=port_schedule))
     assert sim == lone["configs"][c]["sim"]
 
 
@@ -337,7 +344,7 @@ def port():
 
 
 def test_355_each_kernels_load_schedule_is_read_from_its_sass(tmp_path):
-    """occupancy_sweep.PORT_LOAD_SCHEDULE (how nvcc schedules the inner step's three box loads among
+    """depth_first.PORT_LOAD_SCHEDULE (how nvcc schedules the inner step's three box loads among
     its arithmetic) is what load_schedule reads from every committed full-occupancy source page:
     nine kernels issue the three together; persistent the first child's box alone, then the second's
     and the z slabs."""
@@ -350,9 +357,9 @@ def test_355_each_kernels_load_schedule_is_read_from_its_sass(tmp_path):
         if stem.endswith("_raw"):
             continue
         kernel = stem.split("_", 2)[2]
-        assert OS.load_schedule(OS.sass_source_rows(src)) == OS.PORT_LOAD_SCHEDULE[kernel], stem
+        assert OS.load_schedule(OS.sass_source_rows(src)) == DF.PORT_LOAD_SCHEDULE[kernel], stem
         seen.add(kernel)
-    assert seen == set(OS.PORT_LOAD_SCHEDULE)  # every depth-first kernel, in 4 scene-generations each
+    assert seen == set(DF.PORT_LOAD_SCHEDULE)  # every depth-first kernel, in 4 scene-generations each
 
 
 def test_356_the_ports_schedule_and_three_measured_costs_account_for_the_lone_warp(port):
@@ -399,10 +406,10 @@ def test_357_on_the_whole_card_the_occupancy_sweeps_latency_error_goes(port):
 def test_358_the_full_occupancy_comparison_with_the_ports_schedule(port):
     """port-schedule-correlation: the 60 depth-first configurations on the whole card (every ray, the
     driver's blocks per SM), port_schedule_step and MEASURED_KNOBS, against the GPU's speed by events
-    and over ncu's kernel duration; the study's programs are timing_simulated.json's. Within 15% of
+    and over ncu's kernel duration; the study's programs are timing_simulated_study_step.json's. Within 15% of
     the kernel-time speed: 34 -> 53 of 60; primary rays 2 -> 14 of 20 (median +20.1% -> +11.6%);
     by events 32 -> 43. At the GPU's instruction count over the kernel time: primary rays 17 of 20."""
-    simulated = _load("timing_simulated.json")
+    simulated = _load("timing_simulated_study_step.json")
     corr = port["correlation"]
     assert len(corr) == 60 and all(v["validated"] and v["n_sm"] == 132 and v["knobs"] == OS.MEASURED_KNOBS
                                    for v in corr.values())
@@ -422,4 +429,4 @@ def test_358_the_full_occupancy_comparison_with_the_ports_schedule(port):
 def test_359_port_schedule_docs_block_is_up_to_date(port):
     text = (ROOT / "docs" / "hardware_correlation.md").read_text()
     assert OS.doc_block(text, OS.PORT_DOC_BEGIN, OS.PORT_DOC_END).strip() == \
-        OS.port_schedule_table(port, _load("timing_simulated.json")).strip()
+        OS.port_schedule_table(port, _load("timing_simulated_study_step.json")).strip()

@@ -248,3 +248,62 @@ def test_614_two_operand_minmax_form_is_the_same_traversal(kernel):
             assert three["step_lanes"] == two["step_lanes"] > 0
             assert three["steps"] == two["steps"]
             assert two["warp_insts"] - three["warp_insts"] == 8 * two["steps"]
+
+
+@pytest.mark.parametrize("kernel", ["while_while", "speculative_2", "persistent", "dynamic_fetch_50"])
+def test_615_port_schedule_is_the_same_traversal(kernel):
+    """build_kernel(port_schedule=True): the inner step in the CUDA port's sm_90 order (the node
+    pointer reloaded per step, -(o * idir) recomputed per axis, the kernel's box-load order, the
+    child indices loaded after the test). The same arithmetic, so the same hits bit for bit and the
+    same per-lane steps; per step 1 ldparam + 3 fmul = 4 more instructions than the two-operand step
+    (57 -> 61), per warp's ray setup 6 fewer, and 8 fewer registers for the two-operand while-while (58 -> 50: no -(o * idir)
+    registers, the slabs' temporaries scoped)."""
+    assert DF.instruction_counts(two_operand_minmax=True)["inner_node_step"] + 4 == \
+        DF.instruction_counts(two_operand_minmax=True, load_schedule="together")["inner_node_step"] == \
+        DF.instruction_counts(two_operand_minmax=True, load_schedule="split_child")["inner_node_step"] == 61
+    assert DF.build_kernel("while_while", True).n_regs - 8 == DF.build_kernel("while_while", True, True).n_regs == 50
+    work = _work("default")
+    for g in (1, 3):
+        gen = work.rays(0, g)
+        runs = []
+        for port in (False, True):
+            prog = DF.build_kernel(kernel, two_operand_minmax=True, port_schedule=port)
+            run = DF.trace(Device(SMALL), kernel, work.bvh, gen.rays, program=prog)
+            check_hits(run, gen, f"{kernel} port_schedule={port}")
+            step = _first_pc(prog, "ld.ro.v4", "traversal", imm=0)
+            runs.append(dict(tri=run.tri, t=run.t.view(np.uint32), steps=int(run.stats.per_pc["warp_insts"][step]),
+                             step_lanes=int(run.stats.per_pc["thread_insts"][step]),
+                             warp_insts=int(run.stats.per_pc["warp_insts"].sum())))
+        study, port = runs
+        assert np.array_equal(study["tri"], port["tri"]) and np.array_equal(study["t"], port["t"])
+        if kernel in ("while_while", "speculative_2"):  # rays in fixed warps: the same steps, lane for lane
+            assert study["step_lanes"] == port["step_lanes"] > 0 and study["steps"] == port["steps"]
+            # and each warp's setup has 2 x 3 instructions fewer (no fneg(fmul(o, idir)) per axis)
+            warps = 2 * -(-len(gen.rays) // 64)
+            assert port["warp_insts"] - study["warp_insts"] == 4 * port["steps"] - 6 * warps
+
+
+def test_616_port_schedule_errors_and_load_order():
+    """port_schedule needs the two-operand form; an unknown load schedule is an error; the persistent
+    kernel's step loads the first child's box, then after 6 slab instructions of it (4 ffma + 2 fmul
+    before them) the second box and the z slabs; the others load all three boxes first."""
+    with pytest.raises(ValueError, match="two_operand_minmax"):
+        DF.build_kernel("while_while", port_schedule=True)
+    from simt_sim.builder import KernelBuilder
+    with pytest.raises(ValueError, match="unknown load schedule"):
+        DF._Ray(KernelBuilder("x"), 0, two_operand_minmax=True, load_schedule="later")
+    assert set(DF.PORT_LOAD_SCHEDULE) == set(DF.KERNELS)
+
+    def box_loads(kernel):
+        """(offset, slab instructions before it) of the step's three box loads"""
+        prog = DF.build_kernel(kernel, two_operand_minmax=True, port_schedule=True)
+        ins = list(prog.instructions())
+        first = _first_pc(prog, "ld.ro.v4", "traversal", imm=0)
+        out, arith = [], 0
+        for i in ins[first:first + 40]:
+            if i.op == "ld.ro.v4" and i.imm in (0, 16, 32):
+                out.append((i.imm, arith))
+            arith += i.op in ("ffma", "fmul")
+        return out
+    assert box_loads("while_while") == [(0, 0), (16, 0), (32, 0)]
+    assert box_loads("persistent") == [(0, 0), (16, 6), (32, 6)]  # 2 fmul + 4 ffma of the first child's x / y

@@ -68,12 +68,19 @@ class _Ray:
     """Registers of one ray's traversal state."""
 
     def __init__(self, b: KernelBuilder, n_slots: int, boxes: bool = True, triangles: bool = True,
-                 stack: bool = True, two_operand_minmax: bool = False):
+                 stack: bool = True, two_operand_minmax: bool = False, load_schedule: str | None = None):
         """boxes / triangles / stack: allocate the registers the box test / triangle test /
         traversal stack need (the batch-tracing kernels do only one of the first two, the
         breadth-first intersection kernel has no stack). two_operand_minmax: the slab test's
-        spans in two-operand min/max (child_span)."""
+        spans in two-operand min/max (child_span). load_schedule: the inner step in the CUDA
+        port's sm_90 order with this box-load schedule (_port_inner_step; None: the study's step),
+        which recomputes -(o * idir) per step, so there are no registers for it."""
+        if load_schedule is not None and load_schedule not in LOAD_SCHEDULES:
+            raise ValueError(f"unknown load schedule {load_schedule!r}; choose one of {LOAD_SCHEDULES}")
+        if load_schedule is not None and not (two_operand_minmax and triangles):
+            raise ValueError("the port's step order needs the two-operand slab test and the triangle registers")
         self.two_operand_minmax = two_operand_minmax
+        self.load_schedule = load_schedule
         self.ot = b.vreg(4)  # ox, oy, oz, tmin: loaded straight from the ray record
         self.dt = b.vreg(4)  # dx, dy, dz, hit_t (starts as tmax)
         self.o = list(self.ot)[:3]
@@ -82,7 +89,8 @@ class _Ray:
         self.hit_t = self.dt[3]
         self.no = [b.reg() for _ in range(3)] if triangles else None  # -o, for the Woop fma chains
         self.idir = [b.reg() for _ in range(3)] if boxes else None
-        self.nood = [b.reg() for _ in range(3)] if boxes else None  # -(o * idir), the slab fma addend
+        # -(o * idir), the slab fma addend (the port's step recomputes it from -o and idir)
+        self.nood = [b.reg() for _ in range(3)] if boxes and load_schedule is None else None
         self.hit_row = b.reg()
         self.node = b.reg() if stack else None
         self.sp = b.reg() if stack else None  # byte offset of the stack top in the thread's local array
@@ -121,7 +129,8 @@ def derive_ray_registers(b: KernelBuilder, r: _Ray, guard=None):
                 big = b.fsetp("gt", b.fabs(dk), 2.0 ** -80)
                 tiny = b.or_(b.and_(dk, TERMINATOR), OOEPS_BITS)
                 b.frcp(b.sel(big, dk, tiny), out=r.idir[k], guard=guard)
-                b.fneg(b.fmul(r.o[k], r.idir[k]), out=r.nood[k], guard=guard)
+                if r.nood is not None:
+                    b.fneg(b.fmul(r.o[k], r.idir[k]), out=r.nood[k], guard=guard)
 
 
 def _stack_addr(b: KernelBuilder, r: _Ray) -> Reg:
@@ -169,7 +178,11 @@ def child_span(b: KernelBuilder, r: _Ray, xy, z_lo, z_hi, cmin, cmax):
 
 def _inner_step(b: KernelBuilder, r: _Ray, nodes: Reg):
     """One inner node: fetch both child boxes, slab test, go to the nearer hit child and push
-    the other, or pop when neither is hit (Aila-Laine, vmin/vmax span trick)."""
+    the other, or pop when neither is hit (Aila-Laine, vmin/vmax span trick). With a load
+    schedule on the ray (build_kernel's port_schedule), the same step in the CUDA port's order."""
+    if r.load_schedule is not None:
+        _port_inner_step(b, r, r.load_schedule)
+        return
     with b.scope():
         addr = b.imad(r.node, 64, nodes)
         n0 = b.ld("ro", addr, width=4)  # c0.lo.x c0.hi.x c0.lo.y c0.hi.y
@@ -190,6 +203,75 @@ def _inner_step(b: KernelBuilder, r: _Ray, nodes: Reg):
         _push(b, r, other, guard=both)
         none = b.por(tc0, tc1)
         _pop(b, r, r.node, guard=~none)
+
+
+# How nvcc (CUDA 12, sm_90) schedules the CUDA port's inner step (experiments/gpu_kernels.cu), per kernel:
+# "together": the three box loads, then the arithmetic; "split_child": the first child's x / y box and its
+# arithmetic, then the second child's box and the z slabs (nvcc reuses the registers: two L1 round trips per
+# step). Read from each kernel's SASS (experiments/occupancy_sweep.load_schedule; test_355 checks this table
+# against every committed source page of results/h100/ncu/sass_source_counters.tgz).
+LOAD_SCHEDULES = ("together", "split_child")
+PORT_LOAD_SCHEDULE = {"while_while": "together", "if_if": "together", "speculative_1": "together",
+                      "speculative_2": "together", "speculative_3": "together", "persistent": "split_child",
+                      "dynamic_fetch_warp": "together", "dynamic_fetch_25": "together", "dynamic_fetch_50": "together",
+                      "dynamic_fetch_75": "together"}
+
+
+def _port_inner_step(b: KernelBuilder, r: _Ray, schedule: str):
+    """The inner step in the order the CUDA port's sm_90 SASS runs it, with _inner_step's arithmetic
+    in two-operand min/max (so the same spans, hits and node counts, bit for bit):
+    - the node pointer reloaded from the constant bank per step (ldparam: the port's LDC + IMAD.WIDE);
+    - -(o * idir) recomputed per axis before its slabs (the port's FMUL, then FFMA(box, idir, -t)):
+      here fmul(-o, idir), equal to it bit for bit (rounding is sign-symmetric);
+    - the box loads in `schedule` (PORT_LOAD_SCHEDULE);
+    - the pop (predicated) before the child indices, which are loaded only by lanes that hit a child.
+    Not reproduced: the port's BSSY / BSYNC convergence barriers and its address arithmetic
+    (IMAD.SHL), about 3 of its 64-67 instructions per step."""
+    ix, iy, iz = r.idir
+    with b.scope():
+        base = b.param("nodes")  # the port's per-step LDC of the node pointer
+        addr = b.imad(r.node, 64, base)
+        boxes = [b.ld("ro", addr, width=4), b.vreg(4)]  # c0.lo.x c0.hi.x c0.lo.y c0.hi.y; c1's
+        n2 = b.vreg(4)  # c0.lo.z c0.hi.z c1.lo.z c1.hi.z
+
+        def second_box_and_z():
+            b.ld("ro", addr, offset=16, width=4, out=boxes[1])
+            b.ld("ro", addr, offset=32, width=4, out=n2)
+
+        if schedule == "together":
+            second_box_and_z()
+        spans = [(b.reg(), b.reg()), (b.reg(), b.reg())]  # x / y bounds first, then with z: (entry, exit)
+        with b.scope():
+            nx, ny = b.fmul(r.no[0], ix), b.fmul(r.no[1], iy)
+            for k, (lo_xy, hi_xy) in enumerate(spans):
+                if k == 1 and schedule == "split_child":  # the second child's box and the z slabs, after the first's x / y
+                    second_box_and_z()
+                with b.scope():
+                    n = boxes[k]
+                    lox, hix = b.ffma(n[0], ix, nx), b.ffma(n[1], ix, nx)
+                    loy, hiy = b.ffma(n[2], iy, ny), b.ffma(n[3], iy, ny)
+                    b.imax(b.fmin(lox, hix), b.fmin(loy, hiy), out=lo_xy)
+                    b.imin(b.fmax(lox, hix), b.fmax(loy, hiy), out=hi_xy)
+        with b.scope():
+            nz = b.fmul(r.no[2], iz)
+            for k, (cmin, cmax) in enumerate(spans):
+                with b.scope():
+                    loz, hiz = b.ffma(n2[2 * k], iz, nz), b.ffma(n2[2 * k + 1], iz, nz)
+                    b.imax(cmin, b.imax(b.imin(loz, hiz), r.tmin), out=cmin)
+                    b.imin(cmax, b.imin(b.imax(loz, hiz), r.hit_t), out=cmax)
+                b.fmul(cmax, EXIT_SCALE, out=cmax)
+        (c0min, c0max), (c1min, c1max) = spans
+        tc0 = b.fsetp("ge", c0max, c0min)
+        tc1 = b.fsetp("ge", c1max, c1min)
+        some = b.por(tc0, tc1)  # a child is hit
+        _pop(b, r, r.node, guard=~some)
+        ch = b.ld("ro", addr, offset=48, width=2, guard=some)  # child0 child1, for lanes that hit a child
+        swap = b.fsetp("lt", c1min, c0min)
+        both = b.pand(tc0, tc1)
+        first1 = b.por(b.pand(both, swap), ~tc0)
+        b.sel(first1, ch[1], ch[0], out=r.node, guard=some)
+        other = b.sel(first1, ch[0], ch[1])
+        _push(b, r, other, guard=both)
 
 
 def _intersect_leaf(b: KernelBuilder, r: _Ray, leaf: Reg, tris: Reg, tie=None):
@@ -320,20 +402,25 @@ def _traverse(b: KernelBuilder, r: _Ray, nodes: Reg, tris: Reg, spec: KernelSpec
                 b.break_(guard=b.isetp("lt", active, spec.fetch_threshold))
 
 
-def build_kernel(spec: KernelSpec | str, two_operand_minmax: bool = False) -> Program:
+def build_kernel(spec: KernelSpec | str, two_operand_minmax: bool = False, port_schedule: bool = False) -> Program:
     """The kernel's program. two_operand_minmax: the slab test without 3-operand min/max, as
-    nvcc compiles it for Volta and later (the H100 correlation); the default is the study's
-    Fermi / Kepler form."""
+    nvcc compiles it for Volta and later; port_schedule (needs two_operand_minmax): the inner step
+    in the order nvcc schedules the CUDA port for sm_90 (_port_inner_step, with the kernel's
+    PORT_LOAD_SCHEDULE). Both are how the H100 correlation builds the programs; the default is the
+    study's Fermi / Kepler form."""
     if isinstance(spec, str):
         if spec not in KERNELS:
             raise ValueError(f"unknown kernel {spec!r}; choose one of {sorted(KERNELS)}")
         spec = KERNELS[spec]
+    if port_schedule and not two_operand_minmax:
+        raise ValueError("port_schedule is the sm_90 port's order: it needs two_operand_minmax=True")
+    schedule = PORT_LOAD_SCHEDULE.get(spec.name, "together") if port_schedule else None
     b = KernelBuilder(spec.name)
     with b.region("fetch"):
         b.declare_params(*PARAMS)
         nodes, tris = b.param("nodes"), b.param("tris")  # the only ones the loops need in registers
     stack_base = b.local(STACK_WORDS)
-    r = _Ray(b, spec.postpone, two_operand_minmax=two_operand_minmax)
+    r = _Ray(b, spec.postpone, two_operand_minmax=two_operand_minmax, load_schedule=schedule)
     if not spec.persistent:
         with b.region("fetch"):
             ray_index = b.global_thread_id()
@@ -411,14 +498,15 @@ def trace(dev, spec: KernelSpec | str, bvh, rays: np.ndarray, scene_addrs=None, 
     return TraceRun(spec.name, out[:, 0].view(np.float32).copy(), out[:, 1].view(np.int32).copy(), stats, grid, block)
 
 
-def instruction_counts(two_operand_minmax: bool = False) -> dict:
+def instruction_counts(two_operand_minmax: bool = False, load_schedule: str | None = None) -> dict:
     """Static instruction counts of the inner-node step and the ray-triangle test, for the
     comparison with the published SASS-level counts (about 40-50 and 30-35). Every depth-first
-    kernel emits the same step and test (built here once more, as the kernels build them)."""
+    kernel emits the same step and test (built here once more, as the kernels build them);
+    load_schedule: the port's step (_port_inner_step) with that schedule."""
     from simt_sim.builder import KernelBuilder as _KB
 
     b = _KB("count")
-    r = _Ray(b, 0, two_operand_minmax=two_operand_minmax)
+    r = _Ray(b, 0, two_operand_minmax=two_operand_minmax, load_schedule=load_schedule)
     start = b.pc
     _inner_step(b, r, b.reg())
     inner = b.pc - start

@@ -1111,9 +1111,46 @@ def write_doc_block(doc, begin: str, end: str, block: str) -> None:
     Path(doc).write_text(text[:i] + "\n" + block + "\n" + text[j:])
 
 
-def report_markdown(measured: dict, ncu: dict, simulated: dict, n_sm=COMPARED_SMS) -> str:
+def adoption_rows(measured: dict, ncu: dict, after: dict, before: dict, n_sm=COMPARED_SMS) -> list[dict]:
+    """The comparison before (`before`: the simulated records of the study's step order on the presets
+    without the measured costs) and after adopting the port's step order and the costs, per group of
+    configurations: within 15% of the measured speed (by events and over ncu's kernel duration),
+    median signed error, same fastest kernel."""
+    cb, ca = compare(measured, ncu, before, n_sm), compare(measured, ncu, after, n_sm)
+    groups = [("all", lambda r: True), ("depth-first", lambda r: r["kernel"] not in BATCH),
+              ("batch tracing", lambda r: r["kernel"] in BATCH)] + \
+        [(f"generation {g}", lambda r, g=g: r["generation"] == g) for g in GENERATIONS]
+    out = []
+    for name, sel in groups:
+        rec = {"group": name}
+        for tag, c in (("before", cb), ("after", ca)):
+            rows = [r for r in c["rows"] if sel(r)]
+            kt = [r["speed_error_kernel_time"] for r in rows if "speed_error_kernel_time" in r]
+            rec[tag] = {"configs": len(rows), "within_15pct": sum(abs(r["speed_error"]) <= 0.15 for r in rows),
+                        "median_error": float(np.median([r["speed_error"] for r in rows])),
+                        "kernel_time_compared": len(kt), "kernel_time_within_15pct": sum(abs(e) <= 0.15 for e in kt),
+                        "median_error_kernel_time": float(np.median(kt)) if kt else None}
+        out.append(rec)
+    return out
+
+
+def adoption_markdown(rows: list[dict]) -> str:
+    lines = ["| configurations | within 15% (events) before / after | median error before / after | "
+             "within 15% of ncu's kernel time before / after | median before / after |", "|---|---:|---:|---:|---:|"]
+    for r in rows:
+        b, a = r["before"], r["after"]
+        kt = (f"{b['kernel_time_within_15pct']} / {a['kernel_time_within_15pct']} of {a['kernel_time_compared']} | "
+              f"{b['median_error_kernel_time']:+.1%} / {a['median_error_kernel_time']:+.1%}") \
+            if a["kernel_time_compared"] else "- | -"
+        lines.append(f"| {r['group']} | {b['within_15pct']} / {a['within_15pct']} of {a['configs']} | "
+                     f"{b['median_error']:+.1%} / {a['median_error']:+.1%} | {kt} |")
+    return "\n".join(lines)
+
+
+def report_markdown(measured: dict, ncu: dict, simulated: dict, n_sm=COMPARED_SMS, before: dict | None = None) -> str:
     """The generated block of docs/hardware_correlation.md: targets, rankings, the side-by-side
-    table and the whole card against 8 SMs, all from the committed JSON."""
+    table and the whole card against 8 SMs, all from the committed JSON; with `before` (the records
+    from before the port's step order and the measured costs were adopted), the change per group."""
     cmp = compare(measured, ncu, simulated, n_sm)
     s = cmp["summary"]
     rows = [r for r in cmp["rows"] if "speed_error_per_instruction" in r]
@@ -1155,6 +1192,11 @@ def report_markdown(measured: dict, ncu: dict, simulated: dict, n_sm=COMPARED_SM
            "|---|---|---|---:|"]
     for k, v in s["ranking"].items():
         out.append(f"| {k} | {v['fastest_measured']} | {v['fastest_simulated']} | {v['spearman']:.2f} |")
+    if before is not None:
+        out += ["", "Before and after adopting the port's step order and the three measured costs "
+                "(`timing_simulated_study_step.json` against `timing_simulated.json`; the speed by CUDA events, and over "
+                "ncu's kernel duration where ncu profiled the configuration):", "",
+                adoption_markdown(adoption_rows(measured, ncu, simulated, before, n_sm))]
     if any(r["kernel"] in BATCH for r in cmp["rows"]) and not all(r["kernel"] in BATCH for r in cmp["rows"]):
         # the depth-first kernels alone (batch rows may come from an older simulation: each record says)
         d = compare(measured, ncu, {k: v for k, v in simulated.items() if k.split("@")[0].split("/")[2] not in BATCH},
@@ -1268,7 +1310,8 @@ def main(argv=None) -> int:
     else:  # docs: rewrite the generated block of docs/hardware_correlation.md
         res = ROOT / "results" / "h100"
         load = (lambda n: json.loads((res / n).read_text()))
-        block = report_markdown(load("timing_measured.json"), load("timing_ncu.json"), load("timing_simulated.json"))
+        block = report_markdown(load("timing_measured.json"), load("timing_ncu.json"), load("timing_simulated.json"),
+                                before=load("timing_simulated_study_step.json"))
         doc = ROOT / "docs" / "hardware_correlation.md"
         write_doc_block(doc, DOC_BEGIN, DOC_END, block)
         print(f"rewrote {doc}")

@@ -513,10 +513,26 @@ def ldc_whatif(measured: str, out: str, chain: int = 7) -> dict:
     return full["ldc_whatif"]
 
 
-def load_schedule(rows) -> str:
-    """The box-load schedule of a kernel's inner step in its SASS (sass_source_rows of an ncu source
-    page): from the step's LDC of the node pointer (c[0x0][0x218]) to its first FSETP, which of the
-    loads of offsets 0x0 / 0x10 / 0x20 come before any of the step's arithmetic."""
+def cubin_sass_rows(text: str) -> dict:
+    """cuobjdump -sass output (results/h100/gpu_kernels_sass.txt.gz: the cubin that pack compiles
+    here and the device runs) -> {kernel: [(address, 0, 0, SASS text)]}, in sass_source_rows' shape."""
+    import re
+
+    funcs, cur = {}, None
+    for line in text.splitlines():
+        m = re.search(r"Function : (\S+)", line)
+        if m:
+            cur = funcs.setdefault(m.group(1), [])
+            continue
+        m = re.match(r"\s*/\*([0-9a-f]{4,})\*/\s+(.*?)\s*;", line)
+        if m and cur is not None:
+            cur.append((int(m.group(1), 16), 0, 0, m.group(2).strip()))
+    return funcs
+
+
+def box_load_order(rows) -> list:
+    """(offset, slab instructions before it) of the inner step's box loads in a kernel's SASS: from the
+    step's LDC of the node pointer (c[0x0][0x218]) to its first FSETP."""
     i = next(i for i, (_, e, _, t) in enumerate(rows) if t.startswith("LDC.64") and "c[0x0][0x218]" in t and
              any("LDG.E.128" in rows[j][3] for j in range(i + 1, min(i + 5, len(rows)))))
     order, seen_arith = [], 0
@@ -529,6 +545,14 @@ def load_schedule(rows) -> str:
             order.append((off, seen_arith))
         elif op.startswith(("FFMA", "FMNMX")):
             seen_arith += 1
+    return order
+
+
+def load_schedule(rows) -> str:
+    """The box-load schedule of a kernel's inner step in its SASS (sass_source_rows of an ncu source
+    page, or cubin_sass_rows): which of the loads of offsets 0x0 / 0x10 / 0x20 come before any of the
+    step's arithmetic (box_load_order)."""
+    order = box_load_order(rows)
     before = {off for off, n in order if n == 0}
     if before == {"0x0", "0x10", "0x20"}:
         return "together"
@@ -850,6 +874,8 @@ def lone_warp_regions(measured: str, tgz: str, out: str) -> dict:
 
 REGION_ORDER = ("traversal", "intersection", "fetch / other")
 LONE_DOC_BEGIN, LONE_DOC_END = "<!-- lone-warp-regions:begin -->", "<!-- lone-warp-regions:end -->"
+# the same table for the adopted model (lone_warp_regions.json; the block above: lone_warp_regions_study_step.json)
+LONE_ADOPTED_BEGIN, LONE_ADOPTED_END = "<!-- lone-warp-adopted:begin -->", "<!-- lone-warp-adopted:end -->"
 
 
 def region_table(res: dict) -> str:

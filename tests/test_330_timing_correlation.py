@@ -138,40 +138,52 @@ def test_336_docs_block_is_up_to_date():
     (`python experiments/gpu_timing_correlation.py docs` rewrites it)."""
     text = (ROOT / "docs" / "hardware_correlation.md").read_text()
     expected = G.report_markdown(_load("timing_measured.json"), _load("timing_ncu.json"),
-                                 _load("timing_simulated.json"))
+                                 _load("timing_simulated.json"), before=_load("timing_simulated_study_step.json"))
     assert G.doc_block(text, G.DOC_BEGIN, G.DOC_END).strip() == expected.strip()
 
 
 def test_337_what_each_simulated_record_ran():
-    """Depth-first: the whole card (132 SMs, every ray of the measured launch) and the 8-SM share,
-    both with the slab test in two-operand min/max as nvcc compiles it for sm_90. Batch tracing:
-    the same two, with the programs of traversal_programs.batch (the CUDA port has had the same leaf
-    collection since its re-measurement), two-operand min/max and the L1 tag stage."""
+    """Every configuration on the whole card (132 SMs, every ray of the measured launch), on the H100
+    preset with the three measured costs (LDC 34, taken branch 14, divergent branch 20), the slab test
+    in two-operand min/max as nvcc compiles it for sm_90, and the depth-first programs' inner step in
+    the port's order (depth_first's port_schedule); batch tracing with the programs of
+    traversal_programs.batch (the CUDA port has had the same leaf collection since its re-measurement),
+    whose SASS order has not been read, so their step is the study's."""
     m = _load("timing_measured.json")
     sim = _load("timing_simulated.json")
-    assert G.BATCH_PORT_CURRENT and m["batch_measurement"]["measured_at"] == "2026-12-21 18:17:11"
+    assert G.BATCH_PORT_CURRENT and G.PORT_SCHEDULE and m["batch_measurement"]["measured_at"] == "2026-12-21 18:17:11"
+    assert len(sim) == 84 and all(k.endswith("@132") for k in sim)
     for s_, g, k in G.configs():
         base = G.key(s_, g, k)
+        r = sim[f"{base}@132"]
+        assert r["n_sm"] == 132 and r["rays"] == m["configs"][base]["rays"] == m["scenes"][s_][f"rays{g}"], base
+        assert r["validated"] and r["two_operand_minmax"] is True and r["port_schedule"] is (k not in G.BATCH), base
+        assert {c: r["config"][c] for c in ("const_latency", "taken_branch_latency", "divergent_branch_latency")} \
+            == {"const_latency": 34, "taken_branch_latency": 14, "divergent_branch_latency": 20}, base
+        # simulated with the Hopper L1 tag stage (one 128-B line per SM cycle): its busy share is recorded
+        assert r["l1_tag_busy"] > 0, base
+        if k in G.BATCH:  # the whole card runs the host loop's passes the GPU runs
+            assert r["passes"] == m["configs"][base]["passes"], base
+
+
+def test_338_the_whole_card_against_its_8_sm_share():
+    """The study's step order on the presets before the measured costs (timing_simulated_study_step.json),
+    simulated both on the whole card and on 8 SMs with their share of the rays and bandwidth: the 8-SM
+    share (the rays of the 64-ray blocks b with b mod 132 < 8) is never slower where each ray sits in a
+    fixed block, since the whole card has a longer tail (measured: 2.6% slower or more); persistent
+    kernels take rays from a global counter in a different order across 132 SMs than across 8 (-24% to
+    -6%). (The adopted model ran the whole card only.)"""
+    m = _load("timing_measured.json")
+    sim = _load("timing_simulated_study_step.json")
+    for s_, g, k in G.configs():
+        base = G.key(s_, g, k)
+        share, whole = sim[f"{base}@8"], sim[f"{base}@132"]
+        assert share["rays"] == len(G.ray_subset(m["configs"][base]["rays"], 8, 132)), base
+        assert whole["two_operand_minmax"] and share["two_operand_minmax"] and whole["validated"], base
         if k in G.BATCH:
-            share, whole = sim[f"{base}@8"], sim[f"{base}@132"]
-            for r in (share, whole):
-                assert r["two_operand_minmax"] is True and r["validated"] and r["l1_tag_busy"] > 0, base
-            assert share["rays"] == len(G.ray_subset(m["configs"][base]["rays"], 8, 132)), base
-            assert whole["rays"] == m["configs"][base]["rays"], base
-            # the whole card runs the host loop's passes the GPU runs; the 8-SM share, whose rays lack
-            # the few with the most leaves, runs as many or fewer
+            # the 8-SM share, whose rays lack the few with the most leaves, runs as many passes or fewer
             assert whole["passes"] == m["configs"][base]["passes"] >= share["passes"], base
             continue
-        whole, share = sim[f"{base}@132"], sim[f"{base}@8"]
-        assert whole["rays"] == m["configs"][base]["rays"] == m["scenes"][s_][f"rays{g}"], base
-        # 8 SMs: the rays of the 64-ray blocks b with b mod 132 < 8
-        assert share["rays"] == len(G.ray_subset(whole["rays"], 8, 132)), base
-        assert whole["two_operand_minmax"] and share["two_operand_minmax"] and whole["validated"], base
-        # simulated with the Hopper L1 tag stage (one 128-B line per SM cycle): its busy share is recorded
-        assert whole["l1_tag_busy"] > 0 and share["l1_tag_busy"] > 0, base
-        # the same programs on the whole card: a longer tail, so never faster where each ray sits in a
-        # fixed block (measured: 2.6% slower or more); persistent kernels take rays from a global counter
-        # in a different order across 132 SMs than across 8 (measured -24% to -6%)
         gain = whole["mrays_per_s"] / share["mrays_per_s"] - 1
         assert gain <= (0.05 if k in G.PERSISTENT else 0.0), base
 

@@ -336,6 +336,24 @@ def test_353_the_simulated_side_is_reproduced(name, port_schedule):
 def test_354_docs_table_is_up_to_date(lone):
     text = (ROOT / "docs" / "hardware_correlation.md").read_text()
     assert OS.doc_block(text, OS.LONE_DOC_BEGIN, OS.LONE_DOC_END).strip() == OS.region_table(lone).strip()
+    adopted = json.loads((RESULTS / "lone_warp_regions.json").read_text())
+    assert OS.doc_block(text, OS.LONE_ADOPTED_BEGIN, OS.LONE_ADOPTED_END).strip() == OS.region_table(adopted).strip()
+
+
+def test_360_the_adopted_model_accounts_for_the_lone_warps_step():
+    """lone_warp_regions.json: the same ncu samples against the adopted model (the port's step order,
+    the preset's measured costs). The traversal step: GPU 303.1 / 305.4 cycles against 302.5 / 300.3
+    simulated on Sibenik's / Conference's primary rays (the study's step: 187.5), for 1.04-1.05x the
+    GPU's instructions; Sibenik generation 3 overshoots (609.7 against 709.9 cycles per step)."""
+    lone = json.loads((RESULTS / "lone_warp_regions.json").read_text())
+    assert lone["port_schedule"] is True
+    per_step = {c.split("/")[0] + "/" + c.split("/")[1]: (v["gpu"]["regions"]["traversal"]["cycles"] / v["gpu"]["steps"],
+                                                         v["sim"]["regions"]["traversal"]["cycles"] / v["sim"]["steps"])
+                for c, v in lone["configs"].items()}
+    assert per_step["sibenik/1"] == pytest.approx((303.05, 302.46), abs=0.01)
+    assert per_step["conference/1"] == pytest.approx((305.37, 300.28), abs=0.01)
+    assert per_step["sibenik/3"] == pytest.approx((609.70, 709.92), abs=0.01)
+    assert all(v["validated"] and v["sim"]["steps"] == v["gpu"]["steps"] for v in lone["configs"].values())
 
 
 @pytest.fixture(scope="module")
@@ -430,3 +448,23 @@ def test_359_port_schedule_docs_block_is_up_to_date(port):
     text = (ROOT / "docs" / "hardware_correlation.md").read_text()
     assert OS.doc_block(text, OS.PORT_DOC_BEGIN, OS.PORT_DOC_END).strip() == \
         OS.port_schedule_table(port, _load("timing_simulated_study_step.json")).strip()
+
+
+def test_361_load_orders_from_the_cubin_the_device_ran():
+    """results/h100/gpu_kernels_sass.txt.gz: cuobjdump -sass of the cubin that `pack` compiles here
+    (nvcc 13.0, sm_90; its registers equal the device's launch records) and the device runs. Its
+    depth-first kernels have the load schedules that the ncu source pages give (PORT_LOAD_SCHEDULE).
+    Batch tracing's leaf collection, not ported to the simulator's step order yet: the plain kernel
+    issues the three box loads together; the persistent variants load the second child's box first,
+    then the z slabs, and the first child's box only after 20 slab instructions (fetch 8 / 16: batch_25,
+    batch_50) or the z slabs after 8 and the first child's box after 9 (fetch 0: batch_warp)."""
+    import gzip
+    funcs = OS.cubin_sass_rows(gzip.decompress((RESULTS / "gpu_kernels_sass.txt.gz").read_bytes()).decode())
+    for kernel, schedule in DF.PORT_LOAD_SCHEDULE.items():
+        assert OS.load_schedule(funcs[kernel]) == schedule, kernel
+    assert OS.load_schedule(funcs["batch_collect"]) == "together"
+    assert OS.box_load_order(funcs["batch_collect_fetch0"]) == [("0x10", 0), ("0x20", 8), ("0x0", 9)]
+    for k in ("batch_collect_fetch8", "batch_collect_fetch16"):
+        assert OS.box_load_order(funcs[k]) == [("0x10", 0), ("0x20", 0), ("0x0", 20)], k
+    regs = {k: v for k, v in json.loads((RESULTS / "timing_measured.json").read_text())["registers"].items()}
+    assert set(regs) <= set(funcs)

@@ -21,15 +21,17 @@ import preset_bandwidth as PB  # noqa: E402
 
 
 # the committed comparison (docs/hardware_correlation.md; every kernel on the whole card with the Hopper
-# L1 tag stage; the depth-first kernels measured again on 2026-12-21 19:35 after the CUDA speculative
-# loop was made to reconverge its lanes where the simulator's IPDOM stack does, batch tracing measured
-# on 2026-12-21 18:17): 42 of 84 configurations within 15% (31 before the speculative loop's fix, 21
-# before batch tracing ran on the whole card, 0 before the tag stage), the fastest kernel agrees on
-# Sibenik's primary rays, 55 / 66 / 58 of 66 within the K, sectors-per-request and limiter targets, 42
-# of 66 within 15% at the GPU's instruction count, 38 of 66 against ncu's kernel duration (the CUDA
-# events add the launch overhead: 10.3 us per launch, median)
-EXPECTED = {"within_15pct": 42, "same_fastest": 1, "wee_spr_limiter": (55, 66, 58), "pearson": 0.9879,
-            "per_instruction_within_15pct": 42, "kernel_time_within_15pct": 38}
+# L1 tag stage, the depth-first programs' step in the port's order and the H100 preset's three measured
+# costs since 2026-12-23; the depth-first kernels measured again on 2026-12-21 19:35 after the CUDA
+# speculative loop was made to reconverge its lanes where the simulator's IPDOM stack does, batch tracing
+# measured on 2026-12-21 18:17): 60 of 84 configurations within 15% (42 with the study's step order and
+# without the costs, 31 before the speculative loop's fix, 21 before batch tracing ran on the whole card,
+# 0 before the tag stage), the fastest kernel agrees on 3 of 6 scene-generations (1 before), 54 / 66 / 59
+# of 66 within the K, sectors-per-request and limiter targets, 57 of 66 within 15% at the GPU's
+# instruction count, 59 of 66 against ncu's kernel duration (the CUDA events add the launch overhead:
+# 10.3 us per launch, median)
+EXPECTED = {"within_15pct": 60, "same_fastest": 3, "wee_spr_limiter": (54, 66, 59), "pearson": 0.9909,
+            "per_instruction_within_15pct": 57, "kernel_time_within_15pct": 59}
 
 
 def _load(name):
@@ -114,23 +116,42 @@ def test_334_table_and_summary_recomputed(cmp):
     row = next(r for r in cmp["rows"] if r["config"] == "sibenik/1/while_while")
     assert row["measured"]["event_minus_kernel_us_per_launch"] == pytest.approx(10.72, abs=0.05)
     assert s["median_event_overhead_us_per_launch"] == pytest.approx(10.32, abs=0.01)
-    # where the simulator is still too fast: every primary-ray (generation 1) configuration (+15% to +40%);
-    # it is slower only on Sibenik's bounce rays (17 configurations, -16% to 0%), where the GPU's extra
-    # instructions hide behind its L1
+    # where the simulator is still too fast: every primary-ray (generation 1) configuration (+1.6% to
+    # +37%; 8 of 28 within 15%); it is slower only on bounce rays (14 configurations, 10 of them all of
+    # Sibenik's generation 3, -13.5% to 0%), where the GPU's extra instructions hide behind its L1
     err = {r["config"]: r["speed_error"] for r in cmp["rows"]}
-    assert all(e > 0.14 for k, e in err.items() if k.split("/")[1] == "1")
+    primary = {k: e for k, e in err.items() if k.split("/")[1] == "1"}
+    assert min(primary.values()) > 0.015 and sum(e <= 0.15 for e in primary.values()) == 8
     # both corrections (the GPU's instruction count, ncu's kernel duration) leave the time per SASS
-    # instruction: sibenik/1/while_while 7224 Mrays/s x 74.88 M / 81.79 M warp instructions = 6613
-    # against 6032 Mrays/s over the kernel duration: +9.6%. Primary rays then agree within 15% in 20 of
-    # 22 profiled configurations; the memory-bound generations come out slow (the GPU's extra
-    # instructions hide behind its L1 stalls, so this measure overstates their work)
-    assert row["speed_error_per_instruction_kernel_time"] == pytest.approx(0.0964, abs=5e-4)
+    # instruction: sibenik/1/while_while (+16.2% by events) +4.0% per instruction over the kernel time.
+    # Primary rays then agree within 15% in 21 of 22 profiled configurations; the memory-bound generations
+    # come out slow (the GPU's extra instructions hide behind its L1 stalls, so this measure overstates
+    # their work)
+    assert row["speed_error"] == pytest.approx(0.1622, abs=5e-4)
+    assert row["speed_error_per_instruction_kernel_time"] == pytest.approx(0.0396, abs=5e-4)
     both = s["per_instruction_kernel_time_by_generation"]
-    assert [(v["within_15pct"], v["configs"]) for v in both.values()] == [(20, 22), (14, 22), (9, 22)]
-    assert both[1]["median"] == pytest.approx(0.097, abs=5e-4) and both[3]["median"] == pytest.approx(-0.176, abs=5e-4)
+    assert [(v["within_15pct"], v["configs"]) for v in both.values()] == [(21, 22), (20, 22), (10, 22)]
+    assert both[1]["median"] == pytest.approx(0.0513, abs=5e-4) and both[3]["median"] == pytest.approx(-0.1573, abs=5e-4)
     slower = sorted(k for k, e in err.items() if e <= 0)
-    assert len(slower) == 17 and all(k.startswith(("sibenik/2/", "sibenik/3/")) for k in slower)
-    assert min(err.values()) == pytest.approx(-0.162, abs=5e-4)  # sibenik/3/if_if
+    assert len(slower) == 14 and all(k.startswith(("sibenik/2/", "sibenik/3/", "conference/3/")) for k in slower)
+    assert sum(k.startswith("sibenik/3/") for k in slower) == 10
+    assert min(err.values()) == pytest.approx(-0.1351, abs=5e-4)  # sibenik/3/speculative_3
+
+
+def test_339_before_and_after_the_ports_schedule():
+    """The same comparison with the study's step order on the presets without the measured costs
+    (timing_simulated_study_step.json) and with both adopted: within 15% by events 42 -> 60 of 84
+    (primary rays 1 -> 8 of 28, median +27.4% -> +17.1%), over ncu's kernel time 38 -> 59 of 66."""
+    rows = {r["group"]: r for r in G.adoption_rows(_load("timing_measured.json"), _load("timing_ncu.json"),
+                                                   _load("timing_simulated.json"),
+                                                   _load("timing_simulated_study_step.json"))}
+    within = {g: (r["before"]["within_15pct"], r["after"]["within_15pct"], r["after"]["configs"]) for g, r in rows.items()}
+    assert within == {"all": (42, 60, 84), "depth-first": (32, 45, 60), "batch tracing": (10, 15, 24),
+                      "generation 1": (1, 8, 28), "generation 2": (17, 24, 28), "generation 3": (24, 28, 28)}
+    kt = {g: (r["before"]["kernel_time_within_15pct"], r["after"]["kernel_time_within_15pct"]) for g, r in rows.items()}
+    assert kt["all"] == (38, 59) and kt["generation 1"] == (4, 18)
+    assert rows["generation 1"]["before"]["median_error"] == pytest.approx(0.274, abs=5e-4)
+    assert rows["generation 1"]["after"]["median_error"] == pytest.approx(0.171, abs=5e-4)
 
 
 def test_336_docs_block_is_up_to_date():

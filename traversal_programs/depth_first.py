@@ -205,7 +205,7 @@ def _inner_step(b: KernelBuilder, r: _Ray, nodes: Reg):
         _pop(b, r, r.node, guard=~none)
 
 
-# How nvcc (CUDA 12, sm_90) schedules the CUDA port's inner step (experiments/gpu_kernels.cu), per kernel:
+# How nvcc (13.0, sm_90) schedules the CUDA port's inner step (experiments/gpu_kernels.cu), per kernel:
 # "together": the three box loads, then the arithmetic; "split_child": the first child's x / y box and its
 # arithmetic, then the second child's box and the z slabs (nvcc reuses the registers: two L1 round trips per
 # step). Read from each kernel's SASS (experiments/occupancy_sweep.load_schedule; test_355 checks this table

@@ -10,7 +10,7 @@ against k shows whether the model's error is one of latency (low k, few warps to
 throughput (high k).
 
     python experiments/occupancy_sweep.py measure DATA OUT --cubin CUBIN     # device (after pack; DATA as measure's)
-    python experiments/occupancy_sweep.py simulate MEASURED OUT [--jobs 2]   # CPU, resumes
+    python experiments/occupancy_sweep.py simulate MEASURED OUT [--jobs 2] [--only KEY..]  # CPU, resumes
     python experiments/occupancy_sweep.py report MEASURED SIMULATED
     python experiments/occupancy_sweep.py measure-single DATA OUT / simulate-single MEASURED OUT  # one warp, one block
     python experiments/occupancy_sweep.py measure-latency OUT                 # dependent-issue chains (device)
@@ -27,8 +27,11 @@ throughput (high k).
                         # warp, the occupancy sweep's whole card, the full-occupancy comparison (resumes)
     python experiments/occupancy_sweep.py port-schedule-docs DOC WHATIF TIMING_SIMULATED  # the docs block
 
-Committed: results/h100/occupancy_measured.json, occupancy_simulated.json (test_345-350),
-lone_warp_regions.json (test_351-354), port_schedule_whatif.json (test_355-359).
+Committed: results/h100/occupancy_measured.json; the diagnosis on the study's step order and the presets
+without the measured costs: occupancy_simulated_study_step.json (test_345-350),
+lone_warp_regions_study_step.json (test_351-354), port_schedule_whatif.json (test_355-359); the adopted
+model (the port's step order, depth_first's port_schedule, and the presets' costs; the defaults here now):
+occupancy_simulated.json (test_362), lone_warp_regions.json (test_353, test_360).
 """
 from __future__ import annotations
 
@@ -910,6 +913,27 @@ def single_ratios(meas: dict, sim: dict) -> dict:
     the 10.3 us median launch overhead of the traversal launches, docs/hardware_correlation.md)."""
     return {c: (m["kernel_ms"] - LAUNCH_OVERHEAD_MS) / sim["single"][c]["kernel_ms"]
             for c, m in meas.get("single", {}).items() if c in sim.get("single", {})}
+
+
+OCC_ADOPTED_BEGIN, OCC_ADOPTED_END = "<!-- occupancy-adopted:begin -->", "<!-- occupancy-adopted:end -->"
+
+
+def adopted_table(meas: dict, after: dict, before: dict) -> str:
+    """The sweep and the lone warps before (the study's step on the presets without the measured
+    costs: occupancy_simulated_study_step.json) and after adopting the port's step order and the costs
+    (occupancy_simulated.json): simulated Mrays/s and error against the H100 per configuration, and
+    GPU over simulated time of the lone-warp launches."""
+    b = {(r["config"], r["blocks_per_sm"]): r for r in compare(meas, before)}
+    lines = ["| configuration | blocks per SM | GPU Mrays/s | before | error | after | error |",
+             "|---|---:|---:|---:|---:|---:|---:|"]
+    for r in compare(meas, after):
+        o = b[(r["config"], r["blocks_per_sm"])]
+        lines.append(f"| {r['config']} | {r['blocks_per_sm']} | {r['gpu']:.0f} | {o['sim']:.0f} | {o['error']:+.1%} | "
+                     f"{r['sim']:.0f} | {r['error']:+.1%} |")
+    rb, ra = single_ratios(meas, before), single_ratios(meas, after)
+    lines += ["", "| lone-warp launch | GPU / simulated time before | after |", "|---|---:|---:|"]
+    lines += [f"| {c} | {rb[c]:.2f} | {ra[c]:.2f} |" for c in sorted(ra)]
+    return "\n".join(lines)
 
 
 def report(measured: str, simulated: str) -> str:

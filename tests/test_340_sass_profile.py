@@ -468,3 +468,32 @@ def test_361_load_orders_from_the_cubin_the_device_ran():
         assert OS.box_load_order(funcs[k]) == [("0x10", 0), ("0x20", 0), ("0x0", 20)], k
     regs = {k: v for k, v in json.loads((RESULTS / "timing_measured.json").read_text())["registers"].items()}
     assert set(regs) <= set(funcs)
+
+
+def test_362_the_occupancy_sweep_on_the_adopted_model():
+    """occupancy_simulated.json: the sweep again with the port's step order and the presets' measured
+    costs. The latency error is gone on primary rays: Conference -2.4% to +2.7% at every k, Sibenik
+    -1.5% to +6.0% at 1-16 blocks per SM and +13.8% at 32 (before: +19% to +48%); Sibenik generation 3
+    is 7.3-13.5% slow at every k. The lone warps, GPU over simulated time: 1.04-1.12 on primary rays
+    (before 1.55-1.59), 0.89 on Sibenik generation 3. The 32-block records equal the full-occupancy
+    comparison's persistent ones (the same programs and machine)."""
+    meas, sim, before = _load("occupancy_measured.json"), _load("occupancy_simulated.json"), \
+        _load("occupancy_simulated_study_step.json")
+    recs = {k: v for k, v in sim.items() if "blocks_per_sm" in v}
+    assert len(recs) == 18 and all(v["validated"] and v["step"] == "port_schedule" and v["knobs"] == {}
+                                   for v in recs.values())
+    err = {(r["config"], r["blocks_per_sm"]): r["error"] for r in OS.compare(meas, sim)}
+    ks = (1, 2, 4, 8, 16, 32)
+    assert all(-0.025 <= err[("conference/1/persistent", k)] <= 0.028 for k in ks)
+    assert all(-0.016 <= err[("sibenik/1/persistent", k)] <= 0.061 for k in ks[:-1])
+    assert err[("sibenik/1/persistent", 32)] == pytest.approx(0.138, abs=5e-4)
+    assert all(-0.136 <= err[("sibenik/3/persistent", k)] <= -0.072 for k in ks)
+    ratio = OS.single_ratios(meas, sim)
+    assert all(1.03 <= ratio[c] <= 1.13 for c in ratio if "/1/" in c)
+    assert all(ratio[c] == pytest.approx(0.89, abs=0.005) for c in ratio if "/3/" in c)
+    full = _load("timing_simulated.json")
+    for c in ("sibenik/1/persistent", "sibenik/3/persistent", "conference/1/persistent"):
+        assert sim[f"{c}@32"]["mrays_per_s"] == full[f"{c}@132"]["mrays_per_s"]
+    text = (ROOT / "docs" / "hardware_correlation.md").read_text()
+    assert OS.doc_block(text, OS.OCC_ADOPTED_BEGIN, OS.OCC_ADOPTED_END).strip() == \
+        OS.adopted_table(meas, sim, before).strip()

@@ -969,8 +969,9 @@ def compare(measured: dict, ncu: dict, simulated: dict, n_sm=COMPARED_SMS) -> di
         if m is None or sim is None:
             continue
         n = ncu_derived(ncu[kk]) if kk in ncu else {}
-        if kernel_time_speed(m, n) is not None:
-            n["mrays_per_s_kernel_time"] = kernel_time_speed(m, n)
+        speed = kernel_time_speed(m, n)
+        if speed is not None:
+            n["mrays_per_s_kernel_time"] = speed
             n["event_minus_kernel_us_per_launch"] = (m["kernel_ms"] - n["ncu_ms"]) * 1e3 / ncu[kk].get("launches", 1)
         sim_dram_gbps = sim["dram_bytes"] * (sim.get("full_sms", 132) / sim["n_sm"]) / sim["time_s"] / 1e9
         rows.append({"config": kk, "scene": s, "generation": g, "kernel": k, "sim_n_sm": sim["n_sm"],
@@ -1114,8 +1115,8 @@ def write_doc_block(doc, begin: str, end: str, block: str) -> None:
 def adoption_rows(measured: dict, ncu: dict, after: dict, before: dict, n_sm=COMPARED_SMS) -> list[dict]:
     """The comparison before (`before`: the simulated records of the study's step order on the presets
     without the measured costs) and after adopting the port's step order and the costs, per group of
-    configurations: within 15% of the measured speed (by events and over ncu's kernel duration),
-    median signed error, same fastest kernel."""
+    configurations: within 15% of the measured speed (by events and over ncu's kernel duration) and
+    the median signed error."""
     cb, ca = compare(measured, ncu, before, n_sm), compare(measured, ncu, after, n_sm)
     groups = [("all", lambda r: True), ("depth-first", lambda r: r["kernel"] not in BATCH),
               ("batch tracing", lambda r: r["kernel"] in BATCH)] + \

@@ -252,8 +252,8 @@ def chase_program(width: int, path: str, iters: int = ITERS):
             t0 = b.s2r("clock")
         i = b.mov(0)
         main = iters - iters % UNROLL
-        for bound, unroll in ((main, UNROLL), (iters, REMAINDER_UNROLL)):
-            if bound == (0 if unroll == UNROLL else main):
+        for start, bound, unroll in ((0, main, UNROLL), (main, iters, REMAINDER_UNROLL)):
+            if bound == start:  # no trips
                 continue
             with b.while_(lambda bound=bound: b.isetp("lt", i, bound)):
                 for _ in range(unroll):

@@ -51,6 +51,7 @@ if str(ROOT) not in sys.path:
 from experiments.gpu_timing_correlation import (BLOCK, GPU, HEIGHT, WIDTH, _prepare_data, _relabel_memory,  # noqa: E402
                                                  digest, doc_block, hit_check, kernel_time_speed, key, ncu_derived,
                                                  sim_metrics, warm_device, write_doc_block, write_json_atomic)
+from simt_sim.config import preset as _preset  # noqa: E402
 
 LEVELS = (1, 2, 4, 8, 16, 32)
 SWEEP = (("sibenik", 1), ("sibenik", 3), ("conference", 1))
@@ -579,9 +580,10 @@ def inner_step(step):
 
 
 # the preset knobs the device measured, which the port-schedule what-if added and the H100 / H200 presets now
-# have: a dependent constant-bank load (lat_ldc, 34 cycles) and the loop benchmark's fitted branch costs
-# (calibrate_branches); BEFORE_KNOBS: the presets before (alu_latency / branch_latency for all three)
-MEASURED_KNOBS = {"const_latency": 34, "taken_branch_latency": 14, "divergent_branch_latency": 20}
+# have (read from the preset): a dependent constant-bank load (lat_ldc, 34 cycles) and the loop benchmark's
+# fitted branch costs (calibrate_branches); BEFORE_KNOBS: the presets before (alu_latency / branch_latency)
+MEASURED_KNOBS = {k: getattr(_preset("H100"), k) for k in ("const_latency", "taken_branch_latency",
+                                                            "divergent_branch_latency")}
 BEFORE_KNOBS = {k: 0 for k in MEASURED_KNOBS}
 
 

@@ -466,8 +466,8 @@ def test_361_load_orders_from_the_cubin_the_device_ran():
     assert OS.box_load_order(funcs["batch_collect_fetch0"]) == [("0x10", 0), ("0x20", 8), ("0x0", 9)]
     for k in ("batch_collect_fetch8", "batch_collect_fetch16"):
         assert OS.box_load_order(funcs[k]) == [("0x10", 0), ("0x20", 0), ("0x0", 20)], k
-    regs = {k: v for k, v in json.loads((RESULTS / "timing_measured.json").read_text())["registers"].items()}
-    assert set(regs) <= set(funcs)
+    # every kernel the device timed is in the dump
+    assert set(json.loads((RESULTS / "timing_measured.json").read_text())["registers"]) <= set(funcs)
 
 
 def test_362_the_occupancy_sweep_on_the_adopted_model():

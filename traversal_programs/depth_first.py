@@ -195,14 +195,20 @@ def _inner_step(b: KernelBuilder, r: _Ray, nodes: Reg):
         (c0min, c0max), (c1min, c1max) = spans
         tc0 = b.fsetp("ge", c0max, c0min)
         tc1 = b.fsetp("ge", c1max, c1min)
-        swap = b.fsetp("lt", c1min, c0min)
-        both = b.pand(tc0, tc1)
-        first1 = b.por(b.pand(both, swap), ~tc0)  # go to child1 first
-        b.sel(first1, ch[1], ch[0], out=r.node)
-        other = b.sel(first1, ch[0], ch[1])
-        _push(b, r, other, guard=both)
+        _descend(b, r, tc0, tc1, c0min, c1min, ch)
         none = b.por(tc0, tc1)
         _pop(b, r, r.node, guard=~none)
+
+
+def _descend(b: KernelBuilder, r: _Ray, tc0: Pred, tc1: Pred, c0min: Reg, c1min: Reg, ch, guard=None):
+    """Go to the nearer hit child (ch = child0, child1) and push the other where both are hit
+    (guard: only lanes that hit a child, where ch was loaded for those alone)."""
+    swap = b.fsetp("lt", c1min, c0min)
+    both = b.pand(tc0, tc1)
+    first1 = b.por(b.pand(both, swap), ~tc0)  # go to child1 first
+    b.sel(first1, ch[1], ch[0], out=r.node, guard=guard)
+    other = b.sel(first1, ch[0], ch[1])
+    _push(b, r, other, guard=both)
 
 
 # How nvcc (13.0, sm_90) schedules the CUDA port's inner step (experiments/gpu_kernels.cu), per kernel:
@@ -266,12 +272,7 @@ def _port_inner_step(b: KernelBuilder, r: _Ray, schedule: str):
         some = b.por(tc0, tc1)  # a child is hit
         _pop(b, r, r.node, guard=~some)
         ch = b.ld("ro", addr, offset=48, width=2, guard=some)  # child0 child1, for lanes that hit a child
-        swap = b.fsetp("lt", c1min, c0min)
-        both = b.pand(tc0, tc1)
-        first1 = b.por(b.pand(both, swap), ~tc0)
-        b.sel(first1, ch[1], ch[0], out=r.node, guard=some)
-        other = b.sel(first1, ch[0], ch[1])
-        _push(b, r, other, guard=both)
+        _descend(b, r, tc0, tc1, c0min, c1min, ch, guard=some)
 
 
 def _intersect_leaf(b: KernelBuilder, r: _Ray, leaf: Reg, tris: Reg, tie=None):

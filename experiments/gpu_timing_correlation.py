@@ -873,19 +873,19 @@ def simulate_one(args) -> tuple:
     t0 = time.time()
     if kernel in BATCH:
         variant = {"batch": "plain", "batch_warp": "warp", "batch_25": "25", "batch_50": "50"}[kernel]
-        orig = BT.programs(variant, TWO_OPERAND_MINMAX)
+        orig = BT.programs(variant, TWO_OPERAND_MINMAX, PORT_SCHEDULE)
         cuda_name = BATCH[kernel]
         bps = meas["blocks_per_sm"][cuda_name]
         prog_regs = max(p.n_regs for p in orig.values())
         cfg = scaled_preset(gpu_name, n_sm, bps, prog_regs)
         relabeled = {k: _relabel_memory(p) for k, p in orig.items()}
-        pkey = (variant, TWO_OPERAND_MINMAX)
+        pkey = (variant, TWO_OPERAND_MINMAX, PORT_SCHEDULE)
         BT.PROGRAMS[pkey] = relabeled
         try:
             dev = warm_device(cfg)
             addrs = DF.upload_scene(dev, work.bvh)
             run = BT.trace_batch(dev, work.bvh, rays, scene_addrs=addrs, collect=variant,
-                                 two_operand_minmax=TWO_OPERAND_MINMAX)
+                                 two_operand_minmax=TWO_OPERAND_MINMAX, port_schedule=PORT_SCHEDULE)
         finally:
             BT.PROGRAMS[pkey] = orig
         stats = [st for _, st in run.launches]
@@ -910,7 +910,7 @@ def simulate_one(args) -> tuple:
     occ = stats[0].occupancy
     rec = sim_metrics(stats, progs, origs, len(idx) * full_sms / n_sm)
     rec |= {"gpu": gpu_name, "n_sm": n_sm, "full_sms": full_sms, "rays": int(len(idx)), "validated": True,
-            "two_operand_minmax": TWO_OPERAND_MINMAX, "port_schedule": PORT_SCHEDULE and kernel not in BATCH,
+            "two_operand_minmax": TWO_OPERAND_MINMAX, "port_schedule": PORT_SCHEDULE,
             "config": {k: cfg.to_dict()[k] for k in ("alu_lanes_per_scheduler", "l2_bank_bytes_per_cycle",
                                                       "dram_bytes_per_cycle", "registers_per_sm", "mshrs_per_sm",
                                                       "const_latency", "taken_branch_latency",

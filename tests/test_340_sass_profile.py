@@ -454,10 +454,14 @@ def test_361_load_orders_from_the_cubin_the_device_ran():
     """results/h100/gpu_kernels_sass.txt.gz: cuobjdump -sass of the cubin that `pack` compiles here
     (nvcc 13.0, sm_90; its registers equal the device's launch records) and the device runs. Its
     depth-first kernels have the load schedules that the ncu source pages give (PORT_LOAD_SCHEDULE).
-    Batch tracing's leaf collection, not ported to the simulator's step order yet: the plain kernel
-    issues the three box loads together; the persistent variants load the second child's box first,
-    then the z slabs, and the first child's box only after 20 slab instructions (fetch 8 / 16: batch_25,
-    batch_50) or the z slabs after 8 and the first child's box after 9 (fetch 0: batch_warp)."""
+    Batch tracing's leaf collection: the plain kernel issues the three box loads together; the
+    persistent variants load the second child's box first, then the z slabs, and the first child's box
+    only after 20 slab instructions (fetch 8 / 16: batch_25, batch_50) or the z slabs after 8 and the
+    first child's box after 9 (fetch 0: batch_warp). The simulated collection with port_schedule
+    (batch.PORT_LOAD_SCHEDULE) loads in the same order, with arithmetic before the same loads: 10 slab
+    instructions (the second child's x / y: 4 ffma + 6 min / max; the SASS interleaves 8 of them before
+    the z load) and 18 (its x / y and z: 6 ffma + 12 min / max; the SASS also has the first child's two
+    z ffma there: 20)."""
     import gzip
     funcs = OS.cubin_sass_rows(gzip.decompress((RESULTS / "gpu_kernels_sass.txt.gz").read_bytes()).decode())
     for kernel, schedule in DF.PORT_LOAD_SCHEDULE.items():
@@ -466,6 +470,22 @@ def test_361_load_orders_from_the_cubin_the_device_ran():
     assert OS.box_load_order(funcs["batch_collect_fetch0"]) == [("0x10", 0), ("0x20", 8), ("0x0", 9)]
     for k in ("batch_collect_fetch8", "batch_collect_fetch16"):
         assert OS.box_load_order(funcs[k]) == [("0x10", 0), ("0x20", 0), ("0x0", 20)], k
+    from traversal_programs import batch as BT
+
+    def sim_box_loads(variant):  # (offset, slab instructions before it) of the simulated step's box loads
+        prog = BT.programs(variant, True, True)["collect"]
+        ins = [i for i in prog.instructions() if prog.regions[i.region] == "traversal"]
+        first = next(n for n, i in enumerate(ins) if i.op == "ld.ro.v4")
+        out, arith = [], 0
+        for i in ins[first:]:
+            if i.op == "fsetp":
+                return out
+            if i.op == "ld.ro.v4":
+                out.append((hex(i.imm), arith))
+            arith += i.op in ("ffma", "fmin", "fmax", "imin", "imax")
+    assert sim_box_loads("plain") == [("0x10", 0), ("0x20", 0), ("0x0", 0)]
+    assert sim_box_loads("warp") == [("0x10", 0), ("0x20", 10), ("0x0", 10)]
+    assert sim_box_loads("25") == sim_box_loads("50") == [("0x10", 0), ("0x20", 0), ("0x0", 18)]
     # every kernel the device timed is in the dump
     assert set(json.loads((RESULTS / "timing_measured.json").read_text())["registers"]) <= set(funcs)
 

@@ -307,3 +307,46 @@ def test_616_port_schedule_errors_and_load_order():
         return out
     assert box_loads("while_while") == [(0, 0), (16, 0), (32, 0)]
     assert box_loads("persistent") == [(0, 0), (16, 6), (32, 6)]  # 2 fmul + 4 ffma of the first child's x / y
+
+
+@pytest.mark.parametrize("variant", ["plain", "warp", "25"])
+def test_617_batch_port_schedule_is_the_same_traversal(variant):
+    """batch.programs(port_schedule=True): leaf collection's inner step in the order of the port's
+    SASS (the second child's box first, batch.PORT_LOAD_SCHEDULE), -(o * idir) kept in registers as
+    nvcc keeps it there, the node pointer and the global stack's row stride re-read from the constant
+    bank (per step, and at the step's pop and push). The same arithmetic, so the same hits bit for
+    bit, passes and leaves collected; statically the step has 3 ldparam more (traversal region
+    65 -> 68 instructions); they are unguarded, so a warp executes exactly 3 more per step (plain:
+    rays sit in fixed warps, the same steps lane for lane)."""
+    from traversal_programs import batch as BT
+
+    with pytest.raises(ValueError, match="two_operand_minmax"):
+        BT.programs(variant, False, True)
+    work = _work("default")
+    study_prog, port_prog = (BT.programs(variant, True, ps)["collect"] for ps in (False, True))
+
+    def traversal_insts(p):
+        return sum(p.regions[i.region] == "traversal" for i in p.instructions())
+    assert traversal_insts(study_prog) + 3 == traversal_insts(port_prog) == 68
+    assert sum(i.op == "ldparam" and p.params[i.imm] == "n_rays" and p.regions[i.region] == "traversal"
+               for p in (port_prog,) for i in p.instructions()) == 2  # the pop's and the push's stride
+    for g in (1, 3):
+        gen = work.rays(0, g)
+        runs = []
+        for port in (False, True):
+            prog = BT.programs(variant, True, port)["collect"]
+            run = BT.trace_batch(Device(SMALL), work.bvh, gen.rays, collect=variant, two_operand_minmax=True,
+                                 port_schedule=port)
+            check_hits(run, gen, f"batch {variant} port_schedule={port}")
+            step = _first_pc(prog, "ld.ro.v4", "traversal", imm=16)  # every step loads the second child's box
+            st = run.phase_stats("collect")
+            runs.append(dict(tri=run.tri, t=run.t.view(np.uint32), info=run.pass_info,
+                             steps=sum(int(s.per_pc["warp_insts"][step]) for s in st),
+                             step_lanes=sum(int(s.per_pc["thread_insts"][step]) for s in st),
+                             warp_insts=sum(int(s.per_pc["warp_insts"].sum()) for s in st)))
+        study, port = runs
+        assert np.array_equal(study["tri"], port["tri"]) and np.array_equal(study["t"], port["t"])
+        if variant == "plain":
+            assert study["info"] == port["info"]
+            assert study["step_lanes"] == port["step_lanes"] > 0 and study["steps"] == port["steps"]
+            assert port["warp_insts"] - study["warp_insts"] == 3 * port["steps"]

@@ -64,13 +64,25 @@ def _load_ray(b, r, ray):
     DF.derive_ray_registers(b, r)  # -o for the triangle test, or 1/d and -o/d for the box test
 
 
-def build_collect(two_operand_minmax: bool = False) -> Program:
+# leaf-collection variant -> the box-load order of the CUDA port's inner step (cuobjdump of the cubin the
+# device ran; depth_first.PORT_STEP_ORDERS, test_361)
+PORT_LOAD_SCHEDULE = {"plain": "second_child_together", "warp": "second_child_xy_first",
+                      "25": "second_child_first", "50": "second_child_first"}
+
+
+def _collect_ray(b: KernelBuilder, two_operand_minmax: bool, schedule: str | None):
+    return DF._Ray(b, 0, triangles=False, two_operand_minmax=two_operand_minmax, load_schedule=schedule)
+
+
+def build_collect(two_operand_minmax: bool = False, port_schedule: bool = False) -> Program:
+    """Leaf collection, one thread per active ray; port_schedule: the inner step in the CUDA port's
+    order (depth_first._port_inner_step with PORT_LOAD_SCHEDULE["plain"]; needs two_operand_minmax)."""
     b = KernelBuilder("batch_collect")
     b.declare_params("rays", "nodes", "state", "stacks", "n_rays", "active", "n_active", "cand", "slice",
                      "limit", "cand_count")
     with b.region("fetch"):
         nodes = b.param("nodes")
-        r = DF._Ray(b, 0, triangles=False, two_operand_minmax=two_operand_minmax)
+        r = _collect_ray(b, two_operand_minmax, PORT_LOAD_SCHEDULE["plain"] if port_schedule else None)
         cand = b.reg()
         r.stack_column = b.reg()
         with b.scope():  # the slot index and state address are recomputed at the end (registers)
@@ -133,16 +145,19 @@ def _store_collect_state(b: KernelBuilder, r, slot, count, guard=None):
         b.st("global", b.imad(slot, 4, b.param("cand_count")), count, guard=guard)
 
 
-def build_collect_persistent(fetch_threshold: int, two_operand_minmax: bool = False) -> Program:
+def build_collect_persistent(fetch_threshold: int, two_operand_minmax: bool = False,
+                             port_schedule: bool = False) -> Program:
     """Leaf collection in persistent warps that take active-list slots from a global counter:
     fetch_threshold 0 refills a warp when its last lane finishes ("per warp"), k > 0 refills as
-    soon as fewer than k lanes are still collecting (dynamic fetch, as in the study)."""
+    soon as fewer than k lanes are still collecting (dynamic fetch, as in the study).
+    port_schedule: the inner step in the CUDA port's order (PORT_LOAD_SCHEDULE)."""
+    variant = next(v for v, th in COLLECT_VARIANTS.items() if th == fetch_threshold)
     b = KernelBuilder(f"batch_collect_fetch{fetch_threshold}")
     b.declare_params("rays", "nodes", "state", "stacks", "n_rays", "active", "n_active", "cand", "slice",
                      "limit", "cand_count", "counters")
     with b.region("fetch"):
         nodes = b.param("nodes")
-        r = DF._Ray(b, 0, triangles=False, two_operand_minmax=two_operand_minmax)
+        r = _collect_ray(b, two_operand_minmax, PORT_LOAD_SCHEDULE[variant] if port_schedule else None)
         cand = b.reg()
         r.stack_column = b.reg()
         r.stack_space = "global"
@@ -263,17 +278,20 @@ PROGRAMS: dict = {}
 COLLECT_VARIANTS = {"plain": None, "warp": 0, "25": 8, "50": 16}
 
 
-def programs(collect: str = "plain", two_operand_minmax: bool = False) -> dict:
+def programs(collect: str = "plain", two_operand_minmax: bool = False, port_schedule: bool = False) -> dict:
     """The three programs of a leaf-collection variant, built once (PROGRAMS, keyed by (variant,
-    two_operand_minmax): the min/max form of depth_first.build_kernel)."""
+    two_operand_minmax, port_schedule): the min/max form and the port's step order of
+    depth_first.build_kernel; the step order needs the two-operand form)."""
     if collect not in COLLECT_VARIANTS:
         raise ValueError(f"unknown leaf-collection variant {collect!r}; choose one of {list(COLLECT_VARIANTS)}")
-    k = (collect, two_operand_minmax)
+    if port_schedule and not two_operand_minmax:
+        raise ValueError("the port's step order (port_schedule) needs two_operand_minmax")
+    k = (collect, two_operand_minmax, port_schedule)
     if k not in PROGRAMS:
         th = COLLECT_VARIANTS[collect]
-        plain = PROGRAMS.get(("plain", False), {})  # compaction and intersection have no slab test
-        PROGRAMS[k] = dict(collect=build_collect(two_operand_minmax) if th is None
-                           else build_collect_persistent(th, two_operand_minmax),
+        plain = PROGRAMS.get(("plain", False, False), {})  # compaction and intersection have no slab test
+        PROGRAMS[k] = dict(collect=build_collect(two_operand_minmax, port_schedule) if th is None
+                           else build_collect_persistent(th, two_operand_minmax, port_schedule),
                            compact=plain.get("compact") or build_compact(),
                            intersect=plain.get("intersect") or build_intersect())
     return PROGRAMS[k]
@@ -281,14 +299,15 @@ def programs(collect: str = "plain", two_operand_minmax: bool = False) -> dict:
 
 def trace_batch(dev, bvh, rays: np.ndarray, block: int = 64, buffer_per_ray: int = 8, first_limit: int = 2,
                 max_passes: int = 10_000, scene_addrs=None, collect: str = "plain",
-                two_operand_minmax: bool = False) -> BatchRun:
+                two_operand_minmax: bool = False, port_schedule: bool = False) -> BatchRun:
     """Run batch tracing on Device `dev`; returns hits and the statistics of every launch.
     collect: "plain", "warp" (persistent leaf collection refilled per warp), "25"/"50" (dynamic
     fetch below 25% / 50% active lanes). two_operand_minmax: leaf collection's slab test as nvcc
-    compiles it for Volta and later (depth_first.build_kernel). Rays are checked by
+    compiles it for Volta and later (depth_first.build_kernel); port_schedule: its inner step in the
+    CUDA port's order (PORT_LOAD_SCHEDULE; needs two_operand_minmax). Rays are checked by
     `rays.validate_rays` (the reference's check and message)."""
     rays = validate_rays(rays)
-    progs = programs(collect, two_operand_minmax)
+    progs = programs(collect, two_operand_minmax, port_schedule)
     persistent = COLLECT_VARIANTS[collect] is not None
     n = len(rays)
     if n == 0:

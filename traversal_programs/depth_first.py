@@ -73,12 +73,17 @@ class _Ray:
         traversal stack need (the batch-tracing kernels do only one of the first two, the
         breadth-first intersection kernel has no stack). two_operand_minmax: the slab test's
         spans in two-operand min/max (child_span). load_schedule: the inner step in the CUDA
-        port's sm_90 order with this box-load schedule (_port_inner_step; None: the study's step),
-        which recomputes -(o * idir) per step, so there are no registers for it."""
-        if load_schedule is not None and load_schedule not in LOAD_SCHEDULES:
+        port's sm_90 order with this schedule (_port_inner_step, PORT_STEP_ORDERS; None: the study's
+        step); the depth-first schedules recompute -(o * idir) per step, so there are no registers
+        for it."""
+        if load_schedule is not None and load_schedule not in PORT_STEP_ORDERS:
             raise ValueError(f"unknown load schedule {load_schedule!r}; choose one of {LOAD_SCHEDULES}")
-        if load_schedule is not None and not (two_operand_minmax and triangles):
-            raise ValueError("the port's step order needs the two-operand slab test and the triangle registers")
+        recompute = load_schedule is not None and PORT_STEP_ORDERS[load_schedule][1]
+        if load_schedule is not None and not two_operand_minmax:
+            raise ValueError("the port's step order needs the two-operand slab test")
+        if recompute and not triangles:
+            raise ValueError(f"load schedule {load_schedule!r} recomputes -(o * idir) from -o: it needs the "
+                             "triangle registers")
         self.two_operand_minmax = two_operand_minmax
         self.load_schedule = load_schedule
         self.ot = b.vreg(4)  # ox, oy, oz, tmin: loaded straight from the ray record
@@ -90,7 +95,7 @@ class _Ray:
         self.no = [b.reg() for _ in range(3)] if triangles else None  # -o, for the Woop fma chains
         self.idir = [b.reg() for _ in range(3)] if boxes else None
         # -(o * idir), the slab fma addend (the port's step recomputes it from -o and idir)
-        self.nood = [b.reg() for _ in range(3)] if boxes and load_schedule is None else None
+        self.nood = [b.reg() for _ in range(3)] if boxes and not recompute else None
         self.hit_row = b.reg()
         self.node = b.reg() if stack else None
         self.sp = b.reg() if stack else None  # byte offset of the stack top in the thread's local array
@@ -98,6 +103,7 @@ class _Ray:
         self.stack_space = "local"
         self.stack_column = None  # global stacks: this ray's column address and the row stride
         self.stack_stride = None
+        self.stride_reloaded = False  # inside the port's step: the global stack's stride re-read per use
 
 
 def _setup_ray(b: KernelBuilder, r: _Ray, ray_index: Reg, stack_base: int, guard=None):
@@ -139,6 +145,8 @@ def _stack_addr(b: KernelBuilder, r: _Ray) -> Reg:
     column + j * 4 * n_rays, column = stacks + 4 * k (coalesced like local memory)."""
     if r.stack_column is None:
         return r.sp
+    if r.stride_reloaded:  # the port's step re-reads the row stride (n_rays) from the constant bank
+        return b.imad(r.sp, b.param("n_rays"), r.stack_column)
     return b.imad(r.sp, r.stack_stride, r.stack_column)
 
 
@@ -211,12 +219,27 @@ def _descend(b: KernelBuilder, r: _Ray, tc0: Pred, tc1: Pred, c0min: Reg, c1min:
     _push(b, r, other, guard=both)
 
 
-# How nvcc (13.0, sm_90) schedules the CUDA port's inner step (experiments/gpu_kernels.cu), per kernel:
-# "together": the three box loads, then the arithmetic; "split_child": the first child's x / y box and its
-# arithmetic, then the second child's box and the z slabs (nvcc reuses the registers: two L1 round trips per
-# step). Read from each kernel's SASS (experiments/occupancy_sweep.load_schedule; test_355 checks this table
-# against every committed source page of results/h100/ncu/sass_source_counters.tgz).
-LOAD_SCHEDULES = ("together", "split_child")
+# How nvcc (13.0, sm_90) schedules the CUDA ports' inner step, as a sequence of its parts: the loads of the
+# first child's x / y box ("box0", offset 0x0), the second child's ("box1", 0x10), both children's z slabs
+# ("z", 0x20), and the arithmetic: a child's x / y slabs ("xy0", "xy1") and its z slabs with the exit scale
+# ("z0", "z1"). The depth-first kernels recompute -(o * idir) per step (one FMUL per axis); batch tracing's
+# leaf collection keeps it in registers (nvcc hoists it out of the loop: the collection has no triangle
+# test competing for registers). Read from each kernel's SASS: the depth-first kernels' from the ncu
+# source pages (test_355), batch tracing's from cuobjdump of the cubin the device ran (test_361).
+PORT_STEP_ORDERS = {
+    # the three box loads, then the arithmetic
+    "together": (("box0", "box1", "z", "xy0", "xy1", "z0", "z1"), True),
+    # the first child's x / y box and its slabs, then the second child's box and the z slabs (nvcc reuses
+    # the registers: two L1 round trips per step)
+    "split_child": (("box0", "xy0", "box1", "z", "xy1", "z0", "z1"), True),
+    # batch_collect: the loads together, second child first, and the second child's arithmetic first
+    "second_child_together": (("box1", "z", "box0", "xy1", "z1", "xy0", "z0"), False),
+    # batch_collect_fetch0: the second child's box and x / y slabs, then the z slabs' and the first child's boxes
+    "second_child_xy_first": (("box1", "xy1", "z", "box0", "z1", "xy0", "z0"), False),
+    # batch_collect_fetch8 / 16: the second child's and the z boxes, the second child's span, then the first's box
+    "second_child_first": (("box1", "z", "xy1", "z1", "box0", "xy0", "z0"), False),
+}
+LOAD_SCHEDULES = tuple(PORT_STEP_ORDERS)
 PORT_LOAD_SCHEDULE = {"while_while": "together", "if_if": "together", "speculative_1": "together",
                       "speculative_2": "together", "speculative_3": "together", "persistent": "split_child",
                       "dynamic_fetch_warp": "together", "dynamic_fetch_25": "together", "dynamic_fetch_50": "together",
@@ -227,52 +250,67 @@ def _port_inner_step(b: KernelBuilder, r: _Ray, schedule: str):
     """The inner step in the order the CUDA port's sm_90 SASS runs it, with _inner_step's arithmetic
     in two-operand min/max (so the same spans, hits and node counts, bit for bit):
     - the node pointer reloaded from the constant bank per step (ldparam: the port's LDC + IMAD.WIDE);
-    - -(o * idir) recomputed per axis before its slabs (the port's FMUL, then FFMA(box, idir, -t)):
-      here fmul(-o, idir), equal to it bit for bit (rounding is sign-symmetric);
-    - the box loads in `schedule` (PORT_LOAD_SCHEDULE);
-    - the pop (predicated) before the child indices, which are loaded only by lanes that hit a child.
+    - where the schedule says so, -(o * idir) recomputed per axis before its slabs (the port's FMUL,
+      then FFMA(box, idir, -t)): here fmul(-o, idir), equal to it bit for bit (rounding is sign-symmetric);
+    - the box loads and the two children's arithmetic in the order of `schedule` (PORT_STEP_ORDERS);
+    - the pop (predicated) before the child indices, which are loaded only by lanes that hit a child;
+      a global stack's row stride (batch tracing) re-read from the constant bank at the pop and the push,
+      as the port's LDC / ULDC do.
     Not reproduced: the port's BSSY / BSYNC convergence barriers and its address arithmetic
-    (IMAD.SHL), about 3 of its 64-67 instructions per step."""
+    (IMAD.SHL), about 3 of its 64-67 instructions per step; batch tracing's per-step LDC of the
+    per-pass limit (nvcc issues it early in the step, where its latency is hidden)."""
+    order, recompute = PORT_STEP_ORDERS[schedule]
     ix, iy, iz = r.idir
-    with b.scope():
+    with b.scope(), contextlib.ExitStack() as parts:
         base = b.param("nodes")  # the port's per-step LDC of the node pointer
         addr = b.imad(r.node, 64, base)
-        boxes = [b.ld("ro", addr, width=4), b.vreg(4)]  # c0.lo.x c0.hi.x c0.lo.y c0.hi.y; c1's
+        boxes = [b.vreg(4), b.vreg(4)]  # c0.lo.x c0.hi.x c0.lo.y c0.hi.y; c1's
         n2 = b.vreg(4)  # c0.lo.z c0.hi.z c1.lo.z c1.hi.z
-
-        def second_box_and_z():
-            b.ld("ro", addr, offset=16, width=4, out=boxes[1])
-            b.ld("ro", addr, offset=32, width=4, out=n2)
-
-        if schedule == "together":
-            second_box_and_z()
+        loads = {"box0": (0, boxes[0]), "box1": (16, boxes[1]), "z": (32, n2)}
         spans = [(b.reg(), b.reg()), (b.reg(), b.reg())]  # x / y bounds first, then with z: (entry, exit)
-        with b.scope():
-            nx, ny = b.fmul(r.no[0], ix), b.fmul(r.no[1], iy)
-            for k, (lo_xy, hi_xy) in enumerate(spans):
-                if k == 1 and schedule == "split_child":  # the second child's box and the z slabs, after the first's x / y
-                    second_box_and_z()
-                with b.scope():
+        addend = list(r.nood) if not recompute else [None, None, None]  # -(o * idir) per axis
+        open_part = None  # the arithmetic part ("xy" / "z") whose recomputed addends are live
+        for part in order:
+            if part in loads:
+                off, out = loads[part]
+                b.ld("ro", addr, offset=off, width=4, out=out)
+                continue
+            kind, k = part[:-1], int(part[-1])
+            if recompute and open_part is not None and kind != open_part:
+                parts.close()  # free the recomputed addends after the last part that reads them
+                open_part = None
+            if recompute and open_part is None:
+                parts.enter_context(b.scope())
+                axes = (0, 1) if kind == "xy" else (2,)
+                for a in axes:
+                    addend[a] = b.fmul(r.no[a], r.idir[a])
+                open_part = kind
+            cmin, cmax = spans[k]
+            with b.scope():
+                if kind == "xy":
                     n = boxes[k]
-                    lox, hix = b.ffma(n[0], ix, nx), b.ffma(n[1], ix, nx)
-                    loy, hiy = b.ffma(n[2], iy, ny), b.ffma(n[3], iy, ny)
-                    b.imax(b.fmin(lox, hix), b.fmin(loy, hiy), out=lo_xy)
-                    b.imin(b.fmax(lox, hix), b.fmax(loy, hiy), out=hi_xy)
-        with b.scope():
-            nz = b.fmul(r.no[2], iz)
-            for k, (cmin, cmax) in enumerate(spans):
-                with b.scope():
-                    loz, hiz = b.ffma(n2[2 * k], iz, nz), b.ffma(n2[2 * k + 1], iz, nz)
+                    lox, hix = b.ffma(n[0], ix, addend[0]), b.ffma(n[1], ix, addend[0])
+                    loy, hiy = b.ffma(n[2], iy, addend[1]), b.ffma(n[3], iy, addend[1])
+                    b.imax(b.fmin(lox, hix), b.fmin(loy, hiy), out=cmin)
+                    b.imin(b.fmax(lox, hix), b.fmax(loy, hiy), out=cmax)
+                else:
+                    loz, hiz = b.ffma(n2[2 * k], iz, addend[2]), b.ffma(n2[2 * k + 1], iz, addend[2])
                     b.imax(cmin, b.imax(b.imin(loz, hiz), r.tmin), out=cmin)
                     b.imin(cmax, b.imin(b.imax(loz, hiz), r.hit_t), out=cmax)
+            if kind == "z":
                 b.fmul(cmax, EXIT_SCALE, out=cmax)
+        parts.close()
         (c0min, c0max), (c1min, c1max) = spans
         tc0 = b.fsetp("ge", c0max, c0min)
         tc1 = b.fsetp("ge", c1max, c1min)
         some = b.por(tc0, tc1)  # a child is hit
-        _pop(b, r, r.node, guard=~some)
-        ch = b.ld("ro", addr, offset=48, width=2, guard=some)  # child0 child1, for lanes that hit a child
-        _descend(b, r, tc0, tc1, c0min, c1min, ch, guard=some)
+        r.stride_reloaded = True
+        try:
+            _pop(b, r, r.node, guard=~some)
+            ch = b.ld("ro", addr, offset=48, width=2, guard=some)  # child0 child1, for lanes that hit a child
+            _descend(b, r, tc0, tc1, c0min, c1min, ch, guard=some)
+        finally:
+            r.stride_reloaded = False
 
 
 def _intersect_leaf(b: KernelBuilder, r: _Ray, leaf: Reg, tris: Reg, tie=None):

@@ -1148,6 +1148,62 @@ def adoption_markdown(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+PHASES = ("collect", "compact", "intersect")
+PHASE_DOC_BEGIN, PHASE_DOC_END = "<!-- batch-phases:begin -->", "<!-- batch-phases:end -->"
+
+
+def ncu_phase_us(csv_path) -> dict:
+    """One batch-tracing configuration's ncu CSV (results/h100/ncu/batch_<scene>_<gen>.csv: every launch of
+    its host loop, profiled one at a time) -> {phase: summed gpu__time_duration in us, "launches": {phase: n}}."""
+    import csv
+
+    rows = list(csv.reader(open(csv_path)))
+    start = next(i for i, r in enumerate(rows) if r and r[0] == "ID")
+    header = rows[start]
+    name, dur = header.index("Kernel Name"), header.index("gpu__time_duration.sum")
+    out, launches = dict.fromkeys(PHASES, 0.0), dict.fromkeys(PHASES, 0)
+    for r in rows[start + 2:]:
+        if len(r) != len(header) or not r[name].startswith("batch_"):
+            continue
+        phase = r[name].split("_")[1]
+        out[phase] += float(r[dur].replace(",", "")) / 1e3  # ns -> us
+        launches[phase] += 1
+    return out | {"launches": launches}
+
+
+def batch_phase_rows(ncu_dir, simulated: dict, n_sm: int = 132) -> list[dict]:
+    """Plain batch tracing per phase: ncu's summed kernel durations (no launch gaps) against the simulated
+    cycles of the same phase's launches over the preset's clock, for every configuration ncu profiled."""
+    from simt_sim.config import preset
+
+    rows = []
+    for csv_path in sorted(Path(ncu_dir).glob("batch_*.csv")):
+        scene, gen = csv_path.stem.split("_")[1:]
+        rec = simulated.get(f"{scene}/{gen}/batch@{n_sm}")
+        if rec is None:
+            continue
+        mhz = preset(rec["gpu"]).core_mhz
+        gpu = ncu_phase_us(csv_path)
+        sim = {ph: rec["cycles_by_phase"][ph] / mhz for ph in PHASES}
+        rows.append({"config": f"{scene}/{gen}/batch", "launches": gpu["launches"],
+                     "gpu_us": {ph: gpu[ph] for ph in PHASES}, "sim_us": sim,
+                     "speed_error": {ph: gpu[ph] / sim[ph] - 1 for ph in PHASES},
+                     "speed_error_total": sum(gpu[ph] for ph in PHASES) / sum(sim.values()) - 1})
+    return rows
+
+
+def batch_phase_markdown(rows: list[dict]) -> str:
+    out = ["| configuration | launches per phase | collect GPU / sim (us) | error | compact GPU / sim | error | "
+           "intersect GPU / sim | error | all three: error |", "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for r in rows:
+        cells = []
+        for ph in PHASES:
+            cells += [f"{r['gpu_us'][ph]:.0f} / {r['sim_us'][ph]:.0f}", f"{r['speed_error'][ph]:+.0%}"]
+        out.append(f"| {r['config']} | {r['launches']['collect']} | " + " | ".join(cells) +
+                   f" | {r['speed_error_total']:+.0%} |")
+    return "\n".join(out)
+
+
 def report_markdown(measured: dict, ncu: dict, simulated: dict, n_sm=COMPARED_SMS, before: dict | None = None) -> str:
     """The generated block of docs/hardware_correlation.md: targets, rankings, the side-by-side
     table and the whole card against 8 SMs, all from the committed JSON; with `before` (the records
@@ -1315,6 +1371,8 @@ def main(argv=None) -> int:
                                 before=load("timing_simulated_study_step.json"))
         doc = ROOT / "docs" / "hardware_correlation.md"
         write_doc_block(doc, DOC_BEGIN, DOC_END, block)
+        write_doc_block(doc, PHASE_DOC_BEGIN, PHASE_DOC_END,
+                        batch_phase_markdown(batch_phase_rows(res / "ncu", load("timing_simulated.json"))))
         print(f"rewrote {doc}")
     return 0
 

@@ -33,6 +33,19 @@ extern "C" __global__ void chase_cg(const unsigned int* __restrict__ next, int i
     out[0] = t1 - t0;
     sink[0] = j;
 }
+extern "C" __global__ void chase_cg_warm(const unsigned int* __restrict__ next, int warm_iters, int iters,
+                                         long long* out, unsigned int* sink)
+{
+    // warm_iters dependent loads walk the whole cycle once (every line of the table is in L2), then
+    // iters more are timed from where the walk ended
+    unsigned int j = 0;
+    for (int i = 0; i < warm_iters; i++) { unsigned int v; asm volatile("ld.global.cg.u32 %0, [%1];" : "=r"(v) : "l"(next + j)); j = v; }
+    long long t0 = clock64();
+    for (int i = 0; i < iters; i++) { unsigned int v; asm volatile("ld.global.cg.u32 %0, [%1];" : "=r"(v) : "l"(next + j)); j = v; }
+    long long t1 = clock64();
+    out[0] = t1 - t0;
+    sink[0] = j;
+}
 extern "C" __global__ void alu_chain(int iters, unsigned int seed, long long* out, unsigned int* sink)
 {
     unsigned int x = seed + threadIdx.x;
@@ -76,12 +89,47 @@ def chase_cycles(cp, mod, kernel, n_words, stride_words, iters, rng):
     return float(out.get()[0]) / iters
 
 
+# L2 hit latency against the chased table's size (one thread, ld.global.cg, 128-B lines in random order,
+# every line walked once before the timed loads): the H100 preset's 378 cycles came from `chase_cg` over
+# 16 MB, whose timed loads continue the cycle past the lines its warm pass touched, so they may include
+# DRAM and TLB misses; a 64 KB table gave 291.5 (l1_latency_measured.json). The traversal working sets are
+# about 6 MB (Sibenik) and 26 MB (Conference).
+L2_FOOTPRINTS_KB = (64, 256, 1024, 2048, 4096, 6144, 8192, 12288, 16384, 24576, 32768, 40960)
+L2_TIMED_LOADS = 8192
+
+
+def l2_footprint(cp, mod, rng, repeats: int = 3) -> list:
+    import numpy as np
+    rows = []
+    for kb in L2_FOOTPRINTS_KB:
+        n_lines = kb * 1024 // 128
+        order = rng.permutation(n_lines)
+        nxt = np.zeros(n_lines * 32, np.uint32)
+        idx = order * 32
+        nxt[idx] = np.roll(idx, -1)
+        d_next = cp.asarray(nxt)
+        out, sink = cp.zeros(1, cp.int64), cp.zeros(1, cp.uint32)
+        fn = mod.get_function("chase_cg_warm")
+        cyc = []
+        for _ in range(repeats):
+            fn((1,), (1,), (d_next, np.int32(n_lines), np.int32(L2_TIMED_LOADS), out, sink))
+            cp.cuda.Device().synchronize()
+            cyc.append(float(out.get()[0]) / L2_TIMED_LOADS)
+        rows.append({"footprint_kb": kb, "lines": n_lines, "cycles_per_load": cyc,
+                     "median_cycles": float(np.median(cyc))})
+        print(f"{kb:8d} KB  {np.median(cyc):7.1f} cycles  {cyc}", flush=True)
+        del d_next
+    return rows
+
+
 def main() -> int:
     import cupy as cp
     import numpy as np
 
     ap = argparse.ArgumentParser()
     ap.add_argument("--out", default=os.path.join(os.environ.get("OUT", "."), "microbench.json"))
+    ap.add_argument("--l2-footprint", action="store_true",
+                    help="only the L2 hit latency against the table's size (L2_FOOTPRINTS_KB)")
     args = ap.parse_args()
     rng = np.random.default_rng(0)
     mod = cp.RawModule(code=CHASE)
@@ -90,6 +138,15 @@ def main() -> int:
            "clock_mhz": props["clockRate"] / 1000, "memory_clock_mhz": props["memoryClockRate"] / 1000,
            "memory_bus_bits": props["memoryBusWidth"], "l2_bytes": props["l2CacheSize"],
            "measured_at": time.strftime("%Y-%m-%d %H:%M:%S")}
+    if args.l2_footprint:
+        res["timed_loads"] = L2_TIMED_LOADS
+        res["l2_footprint"] = l2_footprint(cp, mod, rng)
+        # the preset's original measurement again, for the same card in the same run
+        res["chase_cg_16mb_cycles"] = chase_cycles(cp, mod, "chase_cg", 4 * 1024 * 1024, 32, 8192, rng)
+        os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
+        with open(args.out, "w") as f:
+            json.dump(res, f, indent=1)
+        return 0
     # 32 words = 128 B: one line per load
     res["l1_hit_cycles"] = chase_cycles(cp, mod, "chase", 4 * 1024, 32, 4096, rng)  # 16 KB
     res["l2_hit_cycles"] = chase_cycles(cp, mod, "chase_cg", 4 * 1024 * 1024, 32, 8192, rng)  # 16 MB, bypass L1

@@ -622,10 +622,11 @@ def port_schedule_whatif(measured: str, lone: str, out: str) -> dict:
     return res
 
 
-def _lone_warp_launch(c: str, m: dict, cfg, port_schedule: bool = True):
+def _lone_warp_launch(c: str, m: dict, cfg, port_schedule: bool = True, port_triangle_test: bool = False):
     """One measured lone-warp launch `c` (record m: grid, block, rays) on a simulated config; returns
     (KernelStats, hit check). The program is depth_first's in the two-operand form and, with
-    port_schedule, the port's step order (what-ifs may patch its builder's inner step)."""
+    port_schedule, the port's step order (what-ifs may patch its builder's inner step); with
+    port_triangle_test, the port's ray-triangle test."""
     from traversal_programs import depth_first as DF
     from traversal_programs.study import prepare
 
@@ -633,7 +634,8 @@ def _lone_warp_launch(c: str, m: dict, cfg, port_schedule: bool = True):
     work = prepare(scene, WIDTH, HEIGHT, 1, 1)
     gr = work.rays(0, int(gen))
     n = m["rays"]
-    prog = DF.build_kernel(kernel, two_operand_minmax=True, port_schedule=port_schedule)
+    prog = DF.build_kernel(kernel, two_operand_minmax=True, port_schedule=port_schedule,
+                           port_triangle_test=port_triangle_test)
     dev = warm_device(cfg)
     addrs = DF.upload_scene(dev, work.bvh)
     args = dict(addrs, rays=dev.upload(gr.rays[:n]), results=dev.malloc(8 * n), n_rays=n,
@@ -842,7 +844,7 @@ def sim_region_cycles(st, prog) -> dict:
             "traversal_loop": loop}
 
 
-def lone_warp_regions(measured: str, tgz: str, out: str) -> dict:
+def lone_warp_regions(measured: str, tgz: str, out: str, port_triangle_test: bool = False) -> dict:
     """Where one warp's time goes, by program region, on the GPU (ncu's per-instruction warp-state
     samples of experiments/gpu_single_warp_profile.sh, in `tgz`, scaled to the profiled launch's warp
     cycles) and in the simulator (per-instruction warp cycles of the same launch): cycles per region,
@@ -856,7 +858,9 @@ def lone_warp_regions(measured: str, tgz: str, out: str) -> dict:
 
     meas = json.loads(Path(measured).read_text())
     res = {"source": Path(tgz).name, "port_schedule": True, "configs": {}}
-    prog = DF.build_kernel(KERNEL, two_operand_minmax=True, port_schedule=True)
+    if port_triangle_test:
+        res["port_triangle_test"] = True
+    prog = DF.build_kernel(KERNEL, two_operand_minmax=True, port_schedule=True, port_triangle_test=port_triangle_test)
     with tempfile.TemporaryDirectory() as tmp:
         with tarfile.open(tgz) as tf:
             tf.extractall(tmp, filter="data")
@@ -865,7 +869,8 @@ def lone_warp_regions(measured: str, tgz: str, out: str) -> dict:
             c = f"{scene}/{gen}/{KERNEL}@1x32"
             gpu = gpu_region_cycles(sass_source_rows(csv_path), raw_metric(csv_path.with_name(f"raw_{scene}_{gen}.csv"),
                                                                            "smsp__warps_active.sum"))
-            st, chk = _lone_warp_launch(c, meas["single"][c], preset("H100").with_(n_sm=1))
+            st, chk = _lone_warp_launch(c, meas["single"][c], preset("H100").with_(n_sm=1),
+                                        port_triangle_test=port_triangle_test)
             sim = sim_region_cycles(st, prog)
             if sim["steps"] != gpu["steps"]:
                 raise RuntimeError(f"{c}: {sim['steps']} simulated inner steps against the GPU's {gpu['steps']}")
@@ -980,7 +985,8 @@ def main(argv=None) -> int:
     cmd("parse-single-profile", "folder", "measured")
     cmd("simulate-single", "measured", "out").add_argument(
         "--branch-latency", type=int, nargs="*", help="what-if values of the preset's branch_latency")
-    cmd("lone-warp-regions", "measured", "tgz", "out")
+    cmd("lone-warp-regions", "measured", "tgz", "out").add_argument(
+        "--port-triangle-test", action="store_true", help="the port's ray-triangle test (a what-if)")
     cmd("port-schedule-whatif", "measured", "lone", "out")
     cmd("port-schedule-full", "measured", "out", jobs=True)
     p = cmd("port-schedule-correlation", "timing_measured", "timing_ncu", "out", jobs=True)
@@ -1023,7 +1029,7 @@ def main(argv=None) -> int:
     elif a.cmd == "port-schedule-docs":
         write_port_docs(a.doc, a.whatif, a.simulated)
     elif a.cmd == "lone-warp-regions":
-        print(region_table(lone_warp_regions(a.measured, a.tgz, a.out)))
+        print(region_table(lone_warp_regions(a.measured, a.tgz, a.out, a.port_triangle_test)))
     else:
         print(report(a.measured, a.simulated))
     return 0

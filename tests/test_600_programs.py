@@ -350,3 +350,80 @@ def test_617_batch_port_schedule_is_the_same_traversal(variant):
             assert study["info"] == port["info"]
             assert study["step_lanes"] == port["step_lanes"] > 0 and study["steps"] == port["steps"]
             assert port["warp_insts"] - study["warp_insts"] == 3 * port["steps"]
+
+
+def test_618_port_reciprocal_is_the_correctly_rounded_reciprocal():
+    """depth_first._port_reciprocal (the port's range check, branch, MUFU.RCP and Newton step) returns
+    1 / x bit for bit, for ordinary x (fast path: every lane takes the branch) and for the slow path's
+    zero, denormal, huge and non-finite x; 32 lanes, 2 warps. The fast path is 7 instructions more than
+    one frcp: 3 for the check, the branch, and FFMA / FADD / FFMA of the Newton step."""
+    from simt_sim.builder import KernelBuilder
+    from tests.simt_helpers import launch, out_array
+
+    b = KernelBuilder("rcp")
+    i = b.global_thread_id()
+    x = b.ld("global", b.imad(i, 4, b.param("x")))
+    r = b.reg()
+    DF._port_reciprocal(b, x, r, b.mov(-1.0))
+    b.st("global", b.imad(i, 4, b.param("out")), r)
+    prog = b.build()
+    rng = np.random.default_rng(7)
+    ordinary = (rng.standard_normal(40) * 10.0 ** rng.integers(-30, 30, 40)).astype(np.float32)
+    special = np.array([0.0, -0.0, 1e-40, -3e-39, 1e38, -3e38, np.inf, -np.inf, 2.0 ** -126, 2.0 ** 126,
+                        1.5 * 2.0 ** 126, 2.0 ** -125, 1.0, -1.0, 3.0, 7.0, 0.1, 1e-20, 5e30, 2.0 ** -127,
+                        1.17e-38, 8.5e37, 4.0, 2.5], np.float32)
+    xs = np.concatenate([ordinary, special])
+    _, dev, addrs = launch(prog, grid=1, block=64, inputs={"x": xs.view(np.uint32)}, out_words=64)
+    with np.errstate(divide="ignore", over="ignore"):
+        want = (np.float32(1.0) / xs).view(np.uint32)
+    assert np.array_equal(out_array(dev, addrs, 64, np.uint32), want)
+    # the fast path: check 3 + branch + frcp + Newton 3 (the slow path's frcp is the one more)
+    ops = [ins.op for ins in prog.instructions()]
+    first, last = ops.index("iadd"), len(ops) - 1 - ops[::-1].index("ffma")
+    assert ops[first:last + 1] == ["iadd", "and", "usetp", "bra", "frcp", "frcp", "ffma", "fneg", "ffma"]
+
+
+@pytest.mark.parametrize("kernel", ["while_while", "persistent", "batch"])
+def test_619_port_triangle_test_is_the_same_traversal(kernel):
+    """build_kernel(port_triangle_test=True) / batch.programs(port_triangle_test=True): the ray-triangle
+    test as the port's SASS runs it (the IEEE reciprocal's check, branch and Newton step; the third row's
+    test predicated on u >= 0 instead of branched over; batch tracing's intersection re-reads the
+    triangle pointer per triangle). The same arithmetic: the same hits bit for bit and the same triangle
+    tests lane for lane (while-while's and batch's rays sit in fixed warps). Statically the
+    intersection region has 9 instructions more (52 -> 61 depth-first, 52 -> 63 batch: + ldparam and
+    imad of the pointer): the -1.0 per leaf, the check 3, the branch, the slow path's frcp, the Newton
+    step 3, and the third row's branch replaced by one pand."""
+    from traversal_programs import batch as BT
+
+    with pytest.raises(ValueError, match="two_operand_minmax"):
+        DF.build_kernel(kernel if kernel != "batch" else "while_while", port_triangle_test=True)
+
+    def intersection_insts(p):
+        return sum(p.regions[i.region] == "intersection" for i in p.instructions())
+    if kernel == "batch":
+        progs = [BT.programs("plain", True, True, pt)["intersect"] for pt in (False, True)]
+        assert [intersection_insts(p) for p in progs] == [52, 63]
+    else:
+        progs = [DF.build_kernel(kernel, True, True, port_triangle_test=pt) for pt in (False, True)]
+        assert [intersection_insts(p) for p in progs] == [52, 61]
+    work = _work("default")
+    for g in (1, 3):
+        gen = work.rays(0, g)
+        runs = []
+        for pt, prog in zip((False, True), progs):
+            if kernel == "batch":
+                run = BT.trace_batch(Device(SMALL), work.bvh, gen.rays, two_operand_minmax=True, port_schedule=True,
+                                     port_triangle_test=pt)
+                stats = run.phase_stats("intersect")
+            else:
+                run = DF.trace(Device(SMALL), kernel, work.bvh, gen.rays, program=prog)
+                stats = [run.stats]
+            check_hits(run, gen, f"{kernel} port_triangle_test={pt}")
+            row0 = _first_pc(prog, "ld.ro.v4", "intersection", imm=0)
+            runs.append(dict(tri=run.tri, t=run.t.view(np.uint32),
+                             tests=sum(int(s.per_pc["thread_insts"][row0]) for s in stats),
+                             warp_tests=sum(int(s.per_pc["warp_insts"][row0]) for s in stats)))
+        study, port = runs
+        assert np.array_equal(study["tri"], port["tri"]) and np.array_equal(study["t"], port["t"])
+        if kernel != "persistent":
+            assert study["tests"] == port["tests"] > 0 and study["warp_tests"] == port["warp_tests"]

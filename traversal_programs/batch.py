@@ -223,12 +223,16 @@ def build_compact() -> Program:
     return b.build()
 
 
-def build_intersect() -> Program:
+def build_intersect(port_triangle_test: bool = False) -> Program:
+    """Intersection, one thread per task; port_triangle_test: the ray-triangle test as the CUDA port's
+    SASS runs it, with its per-triangle LDC of the triangle pointer (depth_first._intersect_leaf's
+    "port_reloaded")."""
     b = KernelBuilder("batch_intersect")
     b.declare_params("rays", "tris", "state", "task_ray", "task_slot", "n_tasks", "cand", "slice", "cand_count")
     with b.region("fetch"):
         tris = b.param("tris")
         r = DF._Ray(b, 0, boxes=False)
+        r.triangle_test = "port_reloaded" if port_triangle_test else "study"
         t = b.global_thread_id()
         with b.scope():
             b.exit(guard=b.isetp("ge", t, b.param("n_tasks")))
@@ -278,36 +282,41 @@ PROGRAMS: dict = {}
 COLLECT_VARIANTS = {"plain": None, "warp": 0, "25": 8, "50": 16}
 
 
-def programs(collect: str = "plain", two_operand_minmax: bool = False, port_schedule: bool = False) -> dict:
+def programs(collect: str = "plain", two_operand_minmax: bool = False, port_schedule: bool = False,
+             port_triangle_test: bool = False) -> dict:
     """The three programs of a leaf-collection variant, built once (PROGRAMS, keyed by (variant,
-    two_operand_minmax, port_schedule): the min/max form and the port's step order of
-    depth_first.build_kernel; the step order needs the two-operand form)."""
+    two_operand_minmax, port_schedule, port_triangle_test): the min/max form, the port's step order and
+    its triangle test of depth_first.build_kernel; the port's forms need the two-operand form)."""
     if collect not in COLLECT_VARIANTS:
         raise ValueError(f"unknown leaf-collection variant {collect!r}; choose one of {list(COLLECT_VARIANTS)}")
-    if port_schedule and not two_operand_minmax:
-        raise ValueError("the port's step order (port_schedule) needs two_operand_minmax")
-    k = (collect, two_operand_minmax, port_schedule)
+    if (port_schedule or port_triangle_test) and not two_operand_minmax:
+        raise ValueError("the port's step order and triangle test (port_schedule, port_triangle_test) need "
+                         "two_operand_minmax")
+    k = (collect, two_operand_minmax, port_schedule, port_triangle_test)
     if k not in PROGRAMS:
         th = COLLECT_VARIANTS[collect]
-        plain = PROGRAMS.get(("plain", False, False), {})  # compaction and intersection have no slab test
+        plain = PROGRAMS.get(("plain", False, False, False), {})  # compaction and intersection have no slab test
         PROGRAMS[k] = dict(collect=build_collect(two_operand_minmax, port_schedule) if th is None
                            else build_collect_persistent(th, two_operand_minmax, port_schedule),
                            compact=plain.get("compact") or build_compact(),
-                           intersect=plain.get("intersect") or build_intersect())
+                           intersect=build_intersect(True) if port_triangle_test else
+                           plain.get("intersect") or build_intersect())
     return PROGRAMS[k]
 
 
 def trace_batch(dev, bvh, rays: np.ndarray, block: int = 64, buffer_per_ray: int = 8, first_limit: int = 2,
                 max_passes: int = 10_000, scene_addrs=None, collect: str = "plain",
-                two_operand_minmax: bool = False, port_schedule: bool = False) -> BatchRun:
+                two_operand_minmax: bool = False, port_schedule: bool = False,
+                port_triangle_test: bool = False) -> BatchRun:
     """Run batch tracing on Device `dev`; returns hits and the statistics of every launch.
     collect: "plain", "warp" (persistent leaf collection refilled per warp), "25"/"50" (dynamic
     fetch below 25% / 50% active lanes). two_operand_minmax: leaf collection's slab test as nvcc
     compiles it for Volta and later (depth_first.build_kernel); port_schedule: its inner step in the
-    CUDA port's order (PORT_LOAD_SCHEDULE; needs two_operand_minmax). Rays are checked by
+    CUDA port's order (PORT_LOAD_SCHEDULE; needs two_operand_minmax), port_triangle_test: the
+    intersection kernel's triangle test in the port's (build_intersect). Rays are checked by
     `rays.validate_rays` (the reference's check and message)."""
     rays = validate_rays(rays)
-    progs = programs(collect, two_operand_minmax, port_schedule)
+    progs = programs(collect, two_operand_minmax, port_schedule, port_triangle_test)
     persistent = COLLECT_VARIANTS[collect] is not None
     n = len(rays)
     if n == 0:

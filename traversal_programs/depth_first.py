@@ -104,6 +104,7 @@ class _Ray:
         self.stack_column = None  # global stacks: this ray's column address and the row stride
         self.stack_stride = None
         self.stride_reloaded = False  # inside the port's step: the global stack's stride re-read per use
+        self.triangle_test = "study"  # or the port's (TRIANGLE_TESTS, _intersect_leaf)
 
 
 def _setup_ray(b: KernelBuilder, r: _Ray, ray_index: Reg, stack_base: int, guard=None):
@@ -313,19 +314,53 @@ def _port_inner_step(b: KernelBuilder, r: _Ray, schedule: str):
             r.stride_reloaded = False
 
 
+# The CUDA port's reciprocal 1 / dz (nvcc's IEEE division for sm_90): a range check of the exponent, a taken
+# branch to the fast path (a call to a slow subroutine otherwise), MUFU.RCP and one Newton step.
+RCP_RANGE_BIAS, RCP_EXPONENT_MASK, RCP_RANGE_LIMIT = 0x1800000, 0x7F800000, 0x1FFFFFF
+TRIANGLE_TESTS = ("study", "port", "port_reloaded")  # _Ray.triangle_test
+
+
+def _port_reciprocal(b: KernelBuilder, x: Reg, out: Reg, minus_one: Reg):
+    """out = 1 / x, as the port's SASS computes it: VIADD / LOP3 / ISETP check that x's exponent is
+    in the range where the fast path is exact, a branch over the slow path (a CALL in the port; taken
+    by every lane with an ordinary x), then MUFU.RCP and the Newton step FFMA, FADD.FTZ, FFMA. The
+    engine's frcp already returns the correctly rounded reciprocal, which is what the port's Newton
+    step yields, so the step's three instructions keep its dependencies and costs and leave the value
+    as it is (the last one adds 0 x the residual). minus_one: a register holding -1.0 (the port's
+    FFMA has it as an immediate, the engine's ffma only its b operand)."""
+    with b.scope():
+        in_range = b.usetp("gt", b.and_(b.iadd(x, RCP_RANGE_BIAS), RCP_EXPONENT_MASK), RCP_RANGE_LIMIT)
+        with b.if_(~in_range):  # the slow path (tiny, huge, zero or non-finite x)
+            b.frcp(x, out=out)
+        b.frcp(x, out=out, guard=in_range)
+        residual = b.ffma(x, out, minus_one, guard=in_range)  # x * r - 1
+        b.ffma(b.fneg(residual, guard=in_range), 0.0, out, out=out, guard=in_range)
+
+
 def _intersect_leaf(b: KernelBuilder, r: _Ray, leaf: Reg, tris: Reg, tie=None):
     """Test every triangle of the leaf `leaf` (= ~first row) until the -0.0f terminator.
 
     tie: for kernels that test leaves in another order than the reference (breadth_first.py),
     tie(b, t, row, hit) -> Pred emits code deciding, where the barycentric test passed, whether
     the triangle becomes the hit now (closer than hit_t) and noting one at exactly hit_t for
-    the kernel to settle in the reference's order; then t <= hit_t enters the test."""
+    the kernel to settle in the reference's order; then t <= hit_t enters the test.
+
+    r.triangle_test "port" (build_kernel's port_triangle_test): the test as the CUDA port's sm_90
+    SASS runs it, with the same arithmetic: the reciprocal as _port_reciprocal, and the third row's
+    test predicated instead of branched over; "port_reloaded" (batch tracing's intersection kernel)
+    also re-reads the triangle pointer from the constant bank per triangle, after the reciprocal,
+    as the port's LDC does (its next three loads wait for it). Not reproduced: the port's 64-bit
+    address increment (IADD3 + IADD3.X, one instruction more per triangle)."""
+    port = r.triangle_test != "study"
+    if port and tie is not None:
+        raise ValueError("the port's triangle test has no tie hook (breadth-first programs use the study's)")
     with b.scope():
         row = b.not_(leaf)
         taddr = b.imad(row, 16, tris)
         ox, oy, oz = r.o
         nox, noy, noz = r.no
         dx, dy, dz = r.d
+        minus_one = b.mov(-1.0) if port else None
         with b.loop():
             t = b.reg()
             with b.scope():
@@ -333,7 +368,14 @@ def _intersect_leaf(b: KernelBuilder, r: _Ray, leaf: Reg, tris: Reg, tie=None):
                 b.break_(guard=b.isetp("eq", w0[0], TERMINATOR))
                 oz_ = b.ffma(noz, w0[2], b.ffma(noy, w0[1], b.ffma(nox, w0[0], w0[3])))
                 dz_ = b.ffma(dz, w0[2], b.ffma(dy, w0[1], b.fmul(dx, w0[0])))
-                b.fmul(oz_, b.frcp(dz_), out=t)
+                if port:
+                    rcp = b.reg()
+                    _port_reciprocal(b, dz_, rcp, minus_one)
+                    if r.triangle_test == "port_reloaded":
+                        b.imad(row, 16, b.param("tris"), out=taddr)
+                    b.fmul(oz_, rcp, out=t)
+                else:
+                    b.fmul(oz_, b.frcp(dz_), out=t)
             with b.scope():
                 in_range = b.pand(b.fsetp("gt", t, r.tmin), b.fsetp("lt" if tie is None else "le", t, r.hit_t))
             with b.if_(in_range):
@@ -345,19 +387,32 @@ def _intersect_leaf(b: KernelBuilder, r: _Ray, leaf: Reg, tris: Reg, tie=None):
                     b.ffma(t, dx_, ox_, out=u)
                 with b.scope():
                     u_ok = b.fsetp("ge", u, 0.0)
-                with b.if_(u_ok), b.scope():
-                    hit = b.pred() if tie is not None else None
-                    with b.scope() if tie is not None else contextlib.nullcontext():  # free w2 for the tie code
-                        w2 = b.ld("ro", taddr, offset=32, width=4)
-                        oy_ = b.ffma(oz, w2[2], b.ffma(oy, w2[1], b.ffma(ox, w2[0], w2[3])))
-                        dy_ = b.ffma(dz, w2[2], b.ffma(dy, w2[1], b.fmul(dx, w2[0])))
-                        v = b.ffma(t, dy_, oy_)
-                        hit = b.pand(b.fsetp("ge", v, 0.0), b.fsetp("le", b.fadd(u, v), 1.0), out=hit)
-                    if tie is not None:
-                        hit = tie(b, t, row, hit)
-                    b.mov(t, out=r.hit_t, guard=hit)
-                    b.mov(row, out=r.hit_row, guard=hit)
-            b.iadd(taddr, 48, out=taddr)
+                    if port:  # the port predicates the third row's test on u >= 0
+                        w2 = b.ld("ro", taddr, offset=32, width=4, guard=u_ok)
+                        oy_ = b.ffma(oz, w2[2], b.ffma(oy, w2[1], b.ffma(ox, w2[0], w2[3], guard=u_ok),
+                                                       guard=u_ok), guard=u_ok)
+                        dy_ = b.ffma(dz, w2[2], b.ffma(dy, w2[1], b.fmul(dx, w2[0], guard=u_ok), guard=u_ok),
+                                     guard=u_ok)
+                        v = b.ffma(t, dy_, oy_, guard=u_ok)
+                        v_ok = b.fsetp("ge", v, 0.0, guard=u_ok)
+                        uv_ok = b.fsetp("le", b.fadd(u, v, guard=u_ok), 1.0, guard=u_ok)
+                        hit = b.pand(u_ok, b.pand(v_ok, uv_ok))  # lanes with u < 0 keep stale v / uv predicates
+                        b.mov(t, out=r.hit_t, guard=hit)
+                        b.mov(row, out=r.hit_row, guard=hit)
+                if not port:
+                    with b.if_(u_ok), b.scope():
+                        hit = b.pred() if tie is not None else None
+                        with b.scope() if tie is not None else contextlib.nullcontext():  # free w2 for the tie code
+                            w2 = b.ld("ro", taddr, offset=32, width=4)
+                            oy_ = b.ffma(oz, w2[2], b.ffma(oy, w2[1], b.ffma(ox, w2[0], w2[3])))
+                            dy_ = b.ffma(dz, w2[2], b.ffma(dy, w2[1], b.fmul(dx, w2[0])))
+                            v = b.ffma(t, dy_, oy_)
+                            hit = b.pand(b.fsetp("ge", v, 0.0), b.fsetp("le", b.fadd(u, v), 1.0), out=hit)
+                        if tie is not None:
+                            hit = tie(b, t, row, hit)
+                        b.mov(t, out=r.hit_t, guard=hit)
+                        b.mov(row, out=r.hit_row, guard=hit)
+            b.iadd(taddr, 48, out=taddr)  # port_reloaded: from the pointer re-read above, as the port's next loads
             b.iadd(row, 3, out=row)
 
 
@@ -441,18 +496,21 @@ def _traverse(b: KernelBuilder, r: _Ray, nodes: Reg, tris: Reg, spec: KernelSpec
                 b.break_(guard=b.isetp("lt", active, spec.fetch_threshold))
 
 
-def build_kernel(spec: KernelSpec | str, two_operand_minmax: bool = False, port_schedule: bool = False) -> Program:
+def build_kernel(spec: KernelSpec | str, two_operand_minmax: bool = False, port_schedule: bool = False,
+                 port_triangle_test: bool = False) -> Program:
     """The kernel's program. two_operand_minmax: the slab test without 3-operand min/max, as
     nvcc compiles it for Volta and later; port_schedule (needs two_operand_minmax): the inner step
     in the order nvcc schedules the CUDA port for sm_90 (_port_inner_step, with the kernel's
     PORT_LOAD_SCHEDULE). Both are how the H100 correlation builds the programs; the default is the
-    study's Fermi / Kepler form."""
+    study's Fermi / Kepler form. port_triangle_test (needs two_operand_minmax): the ray-triangle
+    test as the port's SASS runs it (_intersect_leaf, _port_reciprocal), the same arithmetic."""
     if isinstance(spec, str):
         if spec not in KERNELS:
             raise ValueError(f"unknown kernel {spec!r}; choose one of {sorted(KERNELS)}")
         spec = KERNELS[spec]
-    if port_schedule and not two_operand_minmax:
-        raise ValueError("port_schedule is the sm_90 port's order: it needs two_operand_minmax=True")
+    if (port_schedule or port_triangle_test) and not two_operand_minmax:
+        raise ValueError("port_schedule / port_triangle_test are the sm_90 port's order: they need "
+                         "two_operand_minmax=True")
     schedule = PORT_LOAD_SCHEDULE.get(spec.name, "together") if port_schedule else None
     b = KernelBuilder(spec.name)
     with b.region("fetch"):
@@ -460,6 +518,7 @@ def build_kernel(spec: KernelSpec | str, two_operand_minmax: bool = False, port_
         nodes, tris = b.param("nodes"), b.param("tris")  # the only ones the loops need in registers
     stack_base = b.local(STACK_WORDS)
     r = _Ray(b, spec.postpone, two_operand_minmax=two_operand_minmax, load_schedule=schedule)
+    r.triangle_test = "port" if port_triangle_test else "study"
     if not spec.persistent:
         with b.region("fetch"):
             ray_index = b.global_thread_id()

@@ -68,6 +68,10 @@ TWO_OPERAND_MINMAX = True
 # port_schedule: the per-step LDC of the node pointer, the recomputed -(o * idir), each kernel's box-load order
 # read from its SASS); the records before it was adopted are timing_simulated_study_step.json's
 PORT_SCHEDULE = True
+# and the ray-triangle test as the ports' SASS runs it (build_kernel's port_triangle_test: nvcc's IEEE
+# reciprocal with its range check, branch and Newton step; batch tracing's intersection re-reads the triangle
+# pointer per triangle); the records before it was adopted say "port_triangle_test": false or nothing
+PORT_TRIANGLE_TEST = False
 # the committed measurement of batch tracing ran gpu_kernels.cu's earlier leaf collection, the while-while
 # loop batch.py had before its fix (append in the step that reaches a leaf); the port now has batch.py's
 # loop, but until it is measured again batch tracing is not re-simulated (set True with a new measurement)
@@ -873,19 +877,20 @@ def simulate_one(args) -> tuple:
     t0 = time.time()
     if kernel in BATCH:
         variant = {"batch": "plain", "batch_warp": "warp", "batch_25": "25", "batch_50": "50"}[kernel]
-        orig = BT.programs(variant, TWO_OPERAND_MINMAX, PORT_SCHEDULE)
+        orig = BT.programs(variant, TWO_OPERAND_MINMAX, PORT_SCHEDULE, PORT_TRIANGLE_TEST)
         cuda_name = BATCH[kernel]
         bps = meas["blocks_per_sm"][cuda_name]
         prog_regs = max(p.n_regs for p in orig.values())
         cfg = scaled_preset(gpu_name, n_sm, bps, prog_regs)
         relabeled = {k: _relabel_memory(p) for k, p in orig.items()}
-        pkey = (variant, TWO_OPERAND_MINMAX, PORT_SCHEDULE)
+        pkey = (variant, TWO_OPERAND_MINMAX, PORT_SCHEDULE, PORT_TRIANGLE_TEST)
         BT.PROGRAMS[pkey] = relabeled
         try:
             dev = warm_device(cfg)
             addrs = DF.upload_scene(dev, work.bvh)
             run = BT.trace_batch(dev, work.bvh, rays, scene_addrs=addrs, collect=variant,
-                                 two_operand_minmax=TWO_OPERAND_MINMAX, port_schedule=PORT_SCHEDULE)
+                                 two_operand_minmax=TWO_OPERAND_MINMAX, port_schedule=PORT_SCHEDULE,
+                                 port_triangle_test=PORT_TRIANGLE_TEST)
         finally:
             BT.PROGRAMS[pkey] = orig
         stats = [st for _, st in run.launches]
@@ -895,7 +900,8 @@ def simulate_one(args) -> tuple:
                  "cycles_by_phase": {ph: sum(st.cycles for p2, st in run.launches if p2 == ph)
                                      for ph in ("collect", "compact", "intersect")}}
     else:
-        orig = DF.build_kernel(kernel, two_operand_minmax=TWO_OPERAND_MINMAX, port_schedule=PORT_SCHEDULE)
+        orig = DF.build_kernel(kernel, two_operand_minmax=TWO_OPERAND_MINMAX, port_schedule=PORT_SCHEDULE,
+                               port_triangle_test=PORT_TRIANGLE_TEST)
         prog = _relabel_memory(orig)
         bps = meas["blocks_per_sm"][kernel]
         cfg = scaled_preset(gpu_name, n_sm, bps, orig.n_regs)
@@ -910,7 +916,7 @@ def simulate_one(args) -> tuple:
     occ = stats[0].occupancy
     rec = sim_metrics(stats, progs, origs, len(idx) * full_sms / n_sm)
     rec |= {"gpu": gpu_name, "n_sm": n_sm, "full_sms": full_sms, "rays": int(len(idx)), "validated": True,
-            "two_operand_minmax": TWO_OPERAND_MINMAX, "port_schedule": PORT_SCHEDULE,
+            "two_operand_minmax": TWO_OPERAND_MINMAX, "port_schedule": PORT_SCHEDULE, "port_triangle_test": PORT_TRIANGLE_TEST,
             "config": {k: cfg.to_dict()[k] for k in ("alu_lanes_per_scheduler", "l2_bank_bytes_per_cycle",
                                                       "dram_bytes_per_cycle", "registers_per_sm", "mshrs_per_sm",
                                                       "const_latency", "taken_branch_latency",

@@ -94,7 +94,8 @@ def chase_cycles(cp, mod, kernel, n_words, stride_words, iters, rng):
 # 16 MB, whose timed loads continue the cycle past the lines its warm pass touched, so they may include
 # DRAM and TLB misses; a 64 KB table gave 291.5 (l1_latency_measured.json). The traversal working sets are
 # about 6 MB (Sibenik) and 26 MB (Conference).
-L2_FOOTPRINTS_KB = (64, 256, 1024, 2048, 4096, 6144, 8192, 12288, 16384, 24576, 32768, 40960)
+# (past the 50 MB L2: DRAM latency against the table's size, TLB reach included)
+L2_FOOTPRINTS_KB = (64, 256, 1024, 2048, 4096, 6144, 8192, 12288, 16384, 24576, 32768, 40960, 65536, 131072, 262144)
 L2_TIMED_LOADS = 8192
 
 

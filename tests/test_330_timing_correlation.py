@@ -22,16 +22,17 @@ import preset_bandwidth as PB  # noqa: E402
 
 # the committed comparison (docs/hardware_correlation.md; every kernel on the whole card with the Hopper
 # L1 tag stage, the depth-first programs' step in the port's order and the H100 preset's three measured
-# costs since 2026-12-23; the depth-first kernels measured again on 2026-12-21 19:35 after the CUDA
-# speculative loop was made to reconverge its lanes where the simulator's IPDOM stack does, batch tracing
-# measured on 2026-12-21 18:17): 60 of 84 configurations within 15% (42 with the study's step order and
-# without the costs, 31 before the speculative loop's fix, 21 before batch tracing ran on the whole card,
-# 0 before the tag stage), the fastest kernel agrees on 3 of 6 scene-generations (1 before), 54 / 66 / 59
-# of 66 within the K, sectors-per-request and limiter targets, 57 of 66 within 15% at the GPU's
-# instruction count, 59 of 66 against ncu's kernel duration (the CUDA events add the launch overhead:
-# 10.3 us per launch, median)
-EXPECTED = {"within_15pct": 60, "same_fastest": 3, "wee_spr_limiter": (54, 66, 59), "pearson": 0.9909,
-            "per_instruction_within_15pct": 57, "kernel_time_within_15pct": 59}
+# costs since 2026-12-23, batch tracing's leaf collection in its port's order since 2026-12-24; the
+# depth-first kernels measured again on 2026-12-21 19:35 after the CUDA speculative loop was made to
+# reconverge its lanes where the simulator's IPDOM stack does, batch tracing measured on 2026-12-21
+# 18:17): 65 of 84 configurations within 15% (60 with batch tracing in the study's step order, 42 with
+# the study's step order and without the costs everywhere, 31 before the speculative loop's fix, 21
+# before batch tracing ran on the whole card, 0 before the tag stage), the fastest kernel agrees on 3 of
+# 6 scene-generations (1 before), 54 / 66 / 59 of 66 within the K, sectors-per-request and limiter
+# targets, 58 of 66 within 15% at the GPU's instruction count, 61 of 66 against ncu's kernel duration
+# (the CUDA events add the launch overhead: 10.3 us per launch, median)
+EXPECTED = {"within_15pct": 65, "same_fastest": 3, "wee_spr_limiter": (54, 66, 59), "pearson": 0.9926,
+            "per_instruction_within_15pct": 58, "kernel_time_within_15pct": 61}
 
 
 def _load(name):
@@ -117,11 +118,11 @@ def test_334_table_and_summary_recomputed(cmp):
     assert row["measured"]["event_minus_kernel_us_per_launch"] == pytest.approx(10.72, abs=0.05)
     assert s["median_event_overhead_us_per_launch"] == pytest.approx(10.32, abs=0.01)
     # where the simulator is still too fast: every primary-ray (generation 1) configuration (+1.6% to
-    # +37%; 8 of 28 within 15%); it is slower only on bounce rays (14 configurations, 10 of them all of
+    # +27%; 11 of 28 within 15%); it is slower only on bounce rays (15 configurations, 11 of them all of
     # Sibenik's generation 3, -13.5% to 0%), where the GPU's extra instructions hide behind its L1
     err = {r["config"]: r["speed_error"] for r in cmp["rows"]}
     primary = {k: e for k, e in err.items() if k.split("/")[1] == "1"}
-    assert min(primary.values()) > 0.015 and sum(e <= 0.15 for e in primary.values()) == 8
+    assert min(primary.values()) > 0.015 and sum(e <= 0.15 for e in primary.values()) == 11
     # both corrections (the GPU's instruction count, ncu's kernel duration) leave the time per SASS
     # instruction: sibenik/1/while_while (+16.2% by events) +4.0% per instruction over the kernel time.
     # Primary rays then agree within 15% in 21 of 22 profiled configurations; the memory-bound generations
@@ -133,25 +134,26 @@ def test_334_table_and_summary_recomputed(cmp):
     assert [(v["within_15pct"], v["configs"]) for v in both.values()] == [(21, 22), (20, 22), (10, 22)]
     assert both[1]["median"] == pytest.approx(0.0513, abs=5e-4) and both[3]["median"] == pytest.approx(-0.1573, abs=5e-4)
     slower = sorted(k for k, e in err.items() if e <= 0)
-    assert len(slower) == 14 and all(k.startswith(("sibenik/2/", "sibenik/3/", "conference/3/")) for k in slower)
-    assert sum(k.startswith("sibenik/3/") for k in slower) == 10
+    assert len(slower) == 15 and all(k.startswith(("sibenik/2/", "sibenik/3/", "conference/3/")) for k in slower)
+    assert sum(k.startswith("sibenik/3/") for k in slower) == 11
     assert min(err.values()) == pytest.approx(-0.1351, abs=5e-4)  # sibenik/3/speculative_3
 
 
 def test_339_before_and_after_the_ports_schedule():
     """The same comparison with the study's step order on the presets without the measured costs
-    (timing_simulated_study_step.json) and with both adopted: within 15% by events 42 -> 60 of 84
-    (primary rays 1 -> 8 of 28, median +27.4% -> +17.1%), over ncu's kernel time 38 -> 59 of 66."""
+    (timing_simulated_study_step.json) and with both adopted (batch tracing's collection in its port's
+    order too): within 15% by events 42 -> 65 of 84 (primary rays 1 -> 11 of 28, median +27.4% ->
+    +16.6%), over ncu's kernel time 38 -> 61 of 66."""
     rows = {r["group"]: r for r in G.adoption_rows(_load("timing_measured.json"), _load("timing_ncu.json"),
                                                    _load("timing_simulated.json"),
                                                    _load("timing_simulated_study_step.json"))}
     within = {g: (r["before"]["within_15pct"], r["after"]["within_15pct"], r["after"]["configs"]) for g, r in rows.items()}
-    assert within == {"all": (42, 60, 84), "depth-first": (32, 45, 60), "batch tracing": (10, 15, 24),
-                      "generation 1": (1, 8, 28), "generation 2": (17, 24, 28), "generation 3": (24, 28, 28)}
+    assert within == {"all": (42, 65, 84), "depth-first": (32, 45, 60), "batch tracing": (10, 20, 24),
+                      "generation 1": (1, 11, 28), "generation 2": (17, 26, 28), "generation 3": (24, 28, 28)}
     kt = {g: (r["before"]["kernel_time_within_15pct"], r["after"]["kernel_time_within_15pct"]) for g, r in rows.items()}
-    assert kt["all"] == (38, 59) and kt["generation 1"] == (4, 18)
+    assert kt["all"] == (38, 61) and kt["generation 1"] == (4, 18)
     assert rows["generation 1"]["before"]["median_error"] == pytest.approx(0.274, abs=5e-4)
-    assert rows["generation 1"]["after"]["median_error"] == pytest.approx(0.171, abs=5e-4)
+    assert rows["generation 1"]["after"]["median_error"] == pytest.approx(0.166, abs=5e-4)
 
 
 def test_336_docs_block_is_up_to_date():
@@ -167,9 +169,9 @@ def test_337_what_each_simulated_record_ran():
     """Every configuration on the whole card (132 SMs, every ray of the measured launch), on the H100
     preset with the three measured costs (LDC 34, taken branch 14, divergent branch 20), the slab test
     in two-operand min/max as nvcc compiles it for sm_90, and the depth-first programs' inner step in
-    the port's order (depth_first's port_schedule); batch tracing with the programs of
-    traversal_programs.batch (the CUDA port has had the same leaf collection since its re-measurement),
-    whose SASS order has not been read, so their step is the study's."""
+    the port's order (depth_first's port_schedule, and batch tracing's leaf collection in its cubin's:
+    batch.PORT_LOAD_SCHEDULE; the CUDA port has had the same leaf collection since its re-measurement);
+    the ray-triangle test still the study's."""
     m = _load("timing_measured.json")
     sim = _load("timing_simulated.json")
     assert G.BATCH_PORT_CURRENT and G.PORT_SCHEDULE and m["batch_measurement"]["measured_at"] == "2026-12-21 18:17:11"
@@ -178,13 +180,34 @@ def test_337_what_each_simulated_record_ran():
         base = G.key(s_, g, k)
         r = sim[f"{base}@132"]
         assert r["n_sm"] == 132 and r["rays"] == m["configs"][base]["rays"] == m["scenes"][s_][f"rays{g}"], base
-        assert r["validated"] and r["two_operand_minmax"] is True and r["port_schedule"] is (k not in G.BATCH), base
+        assert r["validated"] and r["two_operand_minmax"] is True and r["port_schedule"] is True, base
+        assert r.get("port_triangle_test", False) is G.PORT_TRIANGLE_TEST, base
         assert {c: r["config"][c] for c in ("const_latency", "taken_branch_latency", "divergent_branch_latency")} \
             == {"const_latency": 34, "taken_branch_latency": 14, "divergent_branch_latency": 20}, base
         # simulated with the Hopper L1 tag stage (one 128-B line per SM cycle): its busy share is recorded
         assert r["l1_tag_busy"] > 0, base
         if k in G.BATCH:  # the whole card runs the host loop's passes the GPU runs
             assert r["passes"] == m["configs"][base]["passes"], base
+
+
+def test_363_batch_tracing_per_phase_against_ncus_kernel_durations():
+    """Plain batch tracing, phase by phase, against ncu's gpu__time_duration of every launch of its host
+    loop (results/h100/ncu/batch_*.csv): sibenik/1 runs 4 passes (4 collections, 4 compactions, 4
+    intersections: 225.5 / 73.5 / 87.3 us on the GPU); with the port's step order the collection is within
+    -8% to +10% everywhere, compaction 9-23% slow, intersection 18-34% fast (the study's triangle test)."""
+    rows = {r["config"]: r for r in G.batch_phase_rows(RESULTS / "ncu", _load("timing_simulated.json"))}
+    assert len(rows) == 6
+    sib = rows["sibenik/1/batch"]
+    assert sib["launches"] == {"collect": 4, "compact": 4, "intersect": 4}
+    assert sib["gpu_us"] == pytest.approx({"collect": 225.536, "compact": 73.536, "intersect": 87.296}, abs=1e-3)
+    # the simulated cycles of each phase over the preset's 1980 MHz
+    rec = _load("timing_simulated.json")["sibenik/1/batch@132"]
+    assert sib["sim_us"]["collect"] == pytest.approx(rec["cycles_by_phase"]["collect"] / 1980.0)
+    err = {ph: [r["speed_error"][ph] for r in rows.values()] for ph in G.PHASES}
+    if not G.PORT_TRIANGLE_TEST:
+        assert -0.085 <= min(err["collect"]) and max(err["collect"]) <= 0.105
+        assert all(-0.235 <= e <= -0.085 for e in err["compact"])
+        assert all(0.175 <= e <= 0.345 for e in err["intersect"])
 
 
 def test_338_the_whole_card_against_its_8_sm_share():

@@ -920,7 +920,8 @@ def simulate_one(args) -> tuple:
             "config": {k: cfg.to_dict()[k] for k in ("alu_lanes_per_scheduler", "l2_bank_bytes_per_cycle",
                                                       "dram_bytes_per_cycle", "registers_per_sm", "mshrs_per_sm",
                                                       "const_latency", "taken_branch_latency",
-                                                      "divergent_branch_latency")},
+                                                      "divergent_branch_latency", "l2_hit_latency",
+                                                      "dram_latency")},
             "blocks_per_sm": occ["blocks_per_sm"], "theoretical_occupancy": occ["theoretical_occupancy"],
             "registers_sim": max(p.n_regs for p in origs), "sim_wall_s": time.time() - t0} | extra
     return key(scene, gen, kernel), rec

@@ -46,6 +46,42 @@ extern "C" __global__ void chase_cg_warm(const unsigned int* __restrict__ next, 
     out[0] = t1 - t0;
     sink[0] = j;
 }
+extern "C" __global__ void chase_under_load(const unsigned int* __restrict__ next, int warm_iters, int iters,
+                                            const uint4* __restrict__ stream, unsigned int n16, long long duration,
+                                            long long* out, unsigned long long* loads, unsigned int* sink)
+{
+    // block 0, thread 0: the footprint chase (ld.global.cg through an L2-resident table); every other block
+    // (one per SM: the launch asks for most of the SM's shared memory) streams ld.global.cg 16-B reads of an
+    // L2-resident buffer for `duration` of its SM's cycles, which outlasts the chase
+    extern __shared__ unsigned int pad[];
+    if (blockIdx.x == 0) {
+        if (threadIdx.x != 0) return;
+        unsigned int j = 0;
+        for (int i = 0; i < warm_iters; i++) { unsigned int v; asm volatile("ld.global.cg.u32 %0, [%1];" : "=r"(v) : "l"(next + j)); j = v; }
+        long long t0 = clock64();
+        for (int i = 0; i < iters; i++) { unsigned int v; asm volatile("ld.global.cg.u32 %0, [%1];" : "=r"(v) : "l"(next + j)); j = v; }
+        long long t1 = clock64();
+        out[0] = t1 - t0;
+        sink[0] = j + pad[0];
+        return;
+    }
+    long long start = clock64();
+    unsigned int acc = 0, i = (blockIdx.x * blockDim.x + threadIdx.x) % n16;
+    unsigned long long n = 0;
+    const unsigned int step = gridDim.x * blockDim.x;
+    while (clock64() - start < duration) {
+        for (int k = 0; k < 16; k++) {
+            uint4 v;
+            asm volatile("ld.global.cg.v4.u32 {%0,%1,%2,%3}, [%4];" : "=r"(v.x), "=r"(v.y), "=r"(v.z), "=r"(v.w) : "l"(stream + i));
+            acc ^= v.x ^ v.y ^ v.z ^ v.w;
+            i += step;
+            if (i >= n16) i -= n16;
+        }
+        n += 16;
+    }
+    atomicAdd(loads, n);
+    if (acc == 0x12345678u) sink[1] = acc;
+}
 extern "C" __global__ void alu_chain(int iters, unsigned int seed, long long* out, unsigned int* sink)
 {
     unsigned int x = seed + threadIdx.x;
@@ -123,6 +159,54 @@ def l2_footprint(cp, mod, rng, repeats: int = 3) -> list:
     return rows
 
 
+# L2 hit latency under load: the footprint chase (1 MB table) by one thread of block 0 while L other blocks,
+# one per SM, stream 16-B ld.global.cg reads of an L2-resident 16 MB buffer (512 threads each)
+LOADED_STREAM_BLOCKS = (0, 4, 16, 33, 66, 99, 131)
+LOADED_TABLE_KB, LOADED_TIMED, LOADED_STREAM_MB = 1024, 2048, 16
+
+
+def l2_under_load(cp, mod, rng, repeats: int = 3) -> list:
+    import numpy as np
+    n_lines = LOADED_TABLE_KB * 1024 // 128
+    order = rng.permutation(n_lines)
+    nxt = np.zeros(n_lines * 32, np.uint32)
+    idx = order * 32
+    nxt[idx] = np.roll(idx, -1)
+    d_next = cp.asarray(nxt)
+    n16 = LOADED_STREAM_MB * 1024 * 1024 // 16
+    stream = cp.arange(4 * n16, dtype=cp.uint32)
+    out, loads, sink = cp.zeros(1, cp.int64), cp.zeros(1, cp.uint64), cp.zeros(2, cp.uint32)
+    fn = mod.get_function("chase_under_load")
+    shared = 160 * 1024  # one block per SM
+    fn.max_dynamic_shared_size_bytes = shared
+    clock_hz = 1980e6
+    # the chase: warm walk + timed loads at ~300-600 cycles each; the streams last 3x as long
+    duration = np.int64(3 * (n_lines + LOADED_TIMED) * 600)
+    rows = []
+    # warm the stream buffer in L2 once
+    fn((1 + 131,), (512,), (d_next, np.int32(n_lines), np.int32(16), stream, np.uint32(n16), np.int64(200000), out,
+                            loads, sink), shared_mem=shared)
+    cp.cuda.Device().synchronize()
+    for blocks in LOADED_STREAM_BLOCKS:
+        cyc, bw = [], []
+        for _ in range(repeats):
+            loads.fill(0)
+            start, stop = cp.cuda.Event(), cp.cuda.Event()
+            start.record()
+            fn((1 + blocks,), (512,), (d_next, np.int32(n_lines), np.int32(LOADED_TIMED), stream, np.uint32(n16),
+                                       duration, out, loads, sink), shared_mem=shared)
+            stop.record()
+            stop.synchronize()
+            cyc.append(float(out.get()[0]) / LOADED_TIMED)
+            secs = duration / clock_hz
+            bw.append(float(loads.get()[0]) * 16 / secs / 1e9 if blocks else 0.0)  # 16 B per thread load
+        rows.append({"stream_blocks": blocks, "cycles_per_load": cyc, "median_cycles": float(np.median(cyc)),
+                     "stream_gbps": float(np.median(bw))})
+        print(f"{blocks:4d} streaming SMs  {np.median(cyc):7.1f} cycles per chased load  "
+              f"{np.median(bw):8.0f} GB/s streamed", flush=True)
+    return rows
+
+
 def main() -> int:
     import cupy as cp
     import numpy as np
@@ -131,6 +215,8 @@ def main() -> int:
     ap.add_argument("--out", default=os.path.join(os.environ.get("OUT", "."), "microbench.json"))
     ap.add_argument("--l2-footprint", action="store_true",
                     help="only the L2 hit latency against the table's size (L2_FOOTPRINTS_KB)")
+    ap.add_argument("--l2-under-load", action="store_true",
+                    help="only the L2 hit latency while other SMs stream from L2 (LOADED_STREAM_BLOCKS)")
     args = ap.parse_args()
     rng = np.random.default_rng(0)
     mod = cp.RawModule(code=CHASE)
@@ -139,6 +225,13 @@ def main() -> int:
            "clock_mhz": props["clockRate"] / 1000, "memory_clock_mhz": props["memoryClockRate"] / 1000,
            "memory_bus_bits": props["memoryBusWidth"], "l2_bytes": props["l2CacheSize"],
            "measured_at": time.strftime("%Y-%m-%d %H:%M:%S")}
+    if args.l2_under_load:
+        res |= {"table_kb": LOADED_TABLE_KB, "timed_loads": LOADED_TIMED, "stream_mb": LOADED_STREAM_MB,
+                "threads_per_stream_block": 512, "l2_under_load": l2_under_load(cp, mod, rng)}
+        os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
+        with open(args.out, "w") as f:
+            json.dump(res, f, indent=1)
+        return 0
     if args.l2_footprint:
         res["timed_loads"] = L2_TIMED_LOADS
         res["l2_footprint"] = l2_footprint(cp, mod, rng)

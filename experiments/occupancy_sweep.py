@@ -581,10 +581,13 @@ def inner_step(step):
 
 # the preset knobs the device measured, which the port-schedule what-if added and the H100 / H200 presets now
 # have (read from the preset): a dependent constant-bank load (lat_ldc, 34 cycles) and the loop benchmark's
-# fitted branch costs (calibrate_branches); BEFORE_KNOBS: the presets before (alu_latency / branch_latency)
+# fitted branch costs (calibrate_branches); BEFORE_KNOBS: the presets before (alu_latency / branch_latency,
+# and the L2 and DRAM latencies before the footprint chase, l2_footprint_h200.json, replaced them: the
+# diagnosis' archived records, *_study_step.json, ran with these)
 MEASURED_KNOBS = {k: getattr(_preset("H100"), k) for k in ("const_latency", "taken_branch_latency",
                                                             "divergent_branch_latency")}
-BEFORE_KNOBS = {k: 0 for k in MEASURED_KNOBS}
+L2_BEFORE = {"l2_hit_latency": 378, "dram_latency": 376}
+BEFORE_KNOBS = {k: 0 for k in MEASURED_KNOBS} | L2_BEFORE
 
 
 def port_schedule_whatif(measured: str, lone: str, out: str) -> dict:

@@ -356,17 +356,21 @@ H100 = GPUConfig(
     # k = 4..32 and 4-B or 16-B loads (one line per SM cycle, whatever the sectors or schedulers); one warp
     # alone took 39.8 + 2.28 (k - 1) cycles (1 -> 32 lines: 39.8 -> 110.5).
     l1_tag_line_bytes=128, l1_tag_cycles_per_line=1.0, l1_tag_line_spacing=2.28,
-    # L2 and DRAM latencies calibrated on the device machine's H100 SXM by experiments/h100_microbench.py
-    # (results/h100/microbench_h100.json): a random pointer chase over 128-B lines took 39.7 cycles per
-    # load from L1, 381.7 from L2 (near and far partitions mixed; [LUO24] quotes ~260 for near hits),
-    # 665.7 from DRAM; minus the chase's address imad (4 cycles); streaming reads reached 3.06 TB/s
-    l2_bytes=50 * 1024 * 1024, l2_line=32, l2_ways=16, l2_banks=50, l2_hit_latency=378,  # 50 MB, 32-B sectors
+    # L2 and DRAM latencies calibrated on the device machine by experiments/h100_microbench.py, minus the
+    # chase's address imad (4 cycles). L2: a chase through 128-B lines in random order, every line walked
+    # once before the timed loads, took 287.1-287.8 cycles per load for every table from 256 KB to 24 MB
+    # (results/h100/l2_footprint_h200.json, `--l2-footprint`, the H200's GH100 L2: the same slices and clock
+    # as the H100's; 454 at 32 MB, DRAM from 64 MB). The earlier 381.7 (microbench_h100.json) timed loads
+    # past the lines its warm pass touched, so some came from DRAM: the same recipe gave 375.5 and, in the
+    # footprint run, 624.1 on the H200. DRAM: 665.7 per load over 256 MB (microbench_h100.json; 665.3 in
+    # the footprint run), so 378 core cycles beyond the L2 round trip. L1: 39.7; streaming reads 3.06 TB/s
+    l2_bytes=50 * 1024 * 1024, l2_line=32, l2_ways=16, l2_banks=50, l2_hit_latency=284,  # 50 MB, 32-B sectors
     # L2 bandwidth: ld.global.cg reads of an L2-resident 32 MB buffer reached 7.19 TB/s on the device
     # machine's H100 (timing_measured.json "microbench" l2_read_gbps_32mb; 6.79 at 16 MB); 76 B per bank
     # and L2 clock (7.52 TB/s peak) lets experiments/preset_bandwidth.py's L2-resident stream reach 7.2 TB/s.
     # (32 B per bank gave 3.17 TB/s, below the DRAM peak: memory-bound kernels looked L2-bound.)
     l2_bank_bytes_per_cycle=76.0,
-    dram_channels=10, dram_bytes_per_cycle=1280.0, dram_latency=376,  # 284 core cycles beyond the L2 round trip
+    dram_channels=10, dram_bytes_per_cycle=1280.0, dram_latency=500,  # 378 core cycles beyond the L2 round trip
     # 1024 MSHRs = 32 KB of 32-B sectors in flight per SM (as many bytes as 256 128-B lines): with 256, a
     # stream of L2-resident reads was held to 5.3 TB/s by Little's law (256 x 32 B per ~380-cycle trip);
     # the device machine's H100 read 7.19 TB/s from L2 and 3.03 TB/s from DRAM (microbench)
@@ -376,10 +380,11 @@ H100 = GPUConfig(
 H200 = H100.with_(
     name="H200",  # H100's GH100 with HBM3e [NV-H200 product brief]: 141 GB, 4.8 TB/s, 60 MB L2 as reported by
     # cudaGetDeviceProperties on the device machine (62914560 B, memory clock 3201 MHz). Measured there
-    # (results/h100/microbench_h200.json): L1 39.7, L2 375.5, DRAM 640.0 cycles per chased load, 4.30 TB/s
-    l2_hit_latency=371,
+    # (results/h100/microbench_h200.json): L1 39.7, DRAM 640.0 cycles per chased load, 4.30 TB/s; L2 287.5
+    # and DRAM 665.3 in the footprint run (l2_footprint_h200.json; the H100 preset's note), so the H100's
+    # l2_hit_latency 284, and DRAM 377 core cycles beyond it (microbench_h200's 375.5 for L2 had DRAM loads in it)
     dram_mhz=3201.0, dram_bytes_per_cycle=1500.0, dram_channels=12,
-    dram_latency=428,  # the measured 265 core cycles beyond L2 at the HBM3e clock
+    dram_latency=610,  # the measured 377 core cycles beyond L2 at the HBM3e clock
     l2_bytes=60 * 1024 * 1024, l2_banks=60,  # the H100's 76 B per bank and clock (same GH100 L2 slices; not
     # measured on the H200): 9.0 TB/s peak with 60 banks
 )

@@ -71,16 +71,48 @@ def test_321_l1_hit_latency(measured):
     assert sim == pytest.approx(measured["l1_hit_cycles"], rel=0.25)
 
 
+def _l2_footprint():
+    return json.loads((RESULTS / "l2_footprint_h200.json").read_text())
+
+
 def test_322_l2_and_dram_latency(measured):
     # ld.global.cg on the GPU = global loads not cached in L1 here
     cfg = _cfg(measured).with_(l1_caches_global=False)
-    # L2: 2048 lines (256 KB); the warm-up pass touches each once, the timed pass hits L2. (On the
-    # GPU the 16 MB array is already in the 50-60 MB L2 after its upload.)
+    # L2: 2048 lines (256 KB); the warm-up pass touches each once, the timed pass hits L2, as in the
+    # footprint run on the GPU (287.7 cycles per load at 256 KB; test_329)
     l2 = simulated_cycles_per_load(cfg, 2048 * 32, 32, 2048)
-    assert l2 == pytest.approx(measured["l2_hit_cycles"], rel=0.15)
+    at_256k = next(r for r in _l2_footprint()["l2_footprint"] if r["footprint_kb"] == 256)["median_cycles"]
+    assert l2 == pytest.approx(at_256k, rel=0.05)
     # DRAM: 64 MB, 512 K lines; each timed load touches a line never seen before
     dram = simulated_cycles_per_load(cfg, 16 << 20, 32, 512)
     assert dram == pytest.approx(measured["dram_cycles"], rel=0.15)
+
+
+def test_329_l2_hit_latency_against_the_tables_size():
+    """results/h100/l2_footprint_h200.json (`h100_microbench.py --l2-footprint` on the device machine's
+    H200, GH100's L2): one thread chasing 128-B lines in random order, every line walked once before
+    8192 timed loads. Every table from 256 KB to 24 MB costs the same 287.1-287.8 cycles per load (64 KB:
+    283.7), so the presets' l2_hit_latency is their median 287.6 minus the chase's 4-cycle address imad,
+    284; 32 and 40 MB cost more (454, 518: part of each SM's share of L2 no longer holds the
+    table), 64 MB and more are DRAM (664.9-665.7, the H100's 665.7 of microbench_h100.json). The old
+    recipe (`chase_cg`: 8192 warm loads, then 8192 timed ones that continue the cycle into lines not yet
+    touched) gave 624.1 on the same machine: its 381.7 (H100) and 375.5 (H200) had DRAM loads in them."""
+    fp = _l2_footprint()
+    assert fp["device"] == "NVIDIA H200" and fp["timed_loads"] == 8192
+    med = {r["footprint_kb"]: r["median_cycles"] for r in fp["l2_footprint"]}
+    l2_sizes = [kb for kb in med if 256 <= kb <= 24 * 1024]
+    assert len(l2_sizes) == 9 and all(287.0 <= med[kb] <= 287.9 for kb in l2_sizes)
+    assert med[64] == pytest.approx(283.7, abs=0.05)
+    assert 450 < med[32 * 1024] < med[40 * 1024] < 520
+    assert all(664.5 <= med[kb] <= 666.0 for kb in (65536, 131072, 262144))
+    assert fp["chase_cg_16mb_cycles"] == pytest.approx(624.1, abs=0.05)
+    median_l2 = float(np.median([med[kb] for kb in l2_sizes]))
+    for name in ("H100", "H200"):
+        cfg = preset(name)
+        assert cfg.l2_hit_latency == round(median_l2 - 4) == 284  # 287.58 - 4
+        # DRAM: the total round trip as measured; the preset's DRAM clocks are the part beyond L2
+        beyond = cfg.derived()["dram_latency"]
+        assert cfg.l2_hit_latency + beyond + 4 == pytest.approx(665.7 if name == "H100" else 665.3, abs=0.5)
 
 
 def test_323_peak_bandwidth_bounds_the_measured_one(measured):

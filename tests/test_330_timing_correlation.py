@@ -240,8 +240,8 @@ def test_335_every_preset_streams_and_caches_at_published_or_measured_rates():
     h100 = res["H100"]
     measured = _load("timing_measured.json")["microbench"]
     # the H100's L2-resident read: measured 7186 GB/s (32 MB, ld.global.cg); DRAM stream measured 3031
-    # (7150 simulated: 2.3% below, since each thread's dependent parameter load of its pointer costs
-    # the measured LDC latency, const_latency 34; 7481, 2.2% above, with const_latency 0)
+    # (7221 simulated, 0.5% above, with the L2 hit latency of the footprint chase, 284 cycles; with the
+    # earlier 378 it was 7150, 2.3% below)
     assert h100["l2_resident"]["gbps"] == pytest.approx(measured["l2_read_gbps_32mb"], rel=0.03)
     assert h100["dram_stream"]["gbps"] == pytest.approx(measured["dram_read_gbps"], rel=0.10)
     # GTX680: 64 MSHRs per SMX held a stream to 34% of peak; now the DRAM limits it

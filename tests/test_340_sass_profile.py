@@ -319,8 +319,9 @@ def _no_sibenik():
                                                  ("lone_warp_regions.json", True)])
 def test_353_the_simulated_side_is_reproduced(name, port_schedule):
     """The simulator's per-instruction warp cycles of the lone warp, run again, equal the committed ones:
-    the diagnosis' (the study's step on the H100 preset before it had the measured knobs) and the
-    adopted model's (the port's step, the preset as it is)."""
+    the diagnosis' (the study's step on the H100 preset before it had the measured knobs and the
+    footprint chase's L2 latency: BEFORE_KNOBS) and the adopted model's (the port's step and triangle
+    test, the preset as it is)."""
     from simt_sim.config import preset
     from traversal_programs import depth_first as DF
 
@@ -328,8 +329,11 @@ def test_353_the_simulated_side_is_reproduced(name, port_schedule):
     meas = json.loads((RESULTS / "occupancy_measured.json").read_text())
     c = "sibenik/1/persistent@1x32"
     cfg = preset("H100").with_(n_sm=1, **({} if port_schedule else OS.BEFORE_KNOBS))
-    st, _ = OS._lone_warp_launch(c, meas["single"][c], cfg, port_schedule=port_schedule)
-    sim = OS.sim_region_cycles(st, DF.build_kernel(OS.KERNEL, two_operand_minmax=True, port_schedule=port_schedule))
+    st, _ = OS._lone_warp_launch(c, meas["single"][c], cfg, port_schedule=port_schedule,
+                                 port_triangle_test=port_schedule)
+    assert lone.get("port_triangle_test", False) is port_schedule
+    sim = OS.sim_region_cycles(st, DF.build_kernel(OS.KERNEL, two_operand_minmax=True, port_schedule=port_schedule,
+                                                   port_triangle_test=port_schedule))
     assert sim == lone["configs"][c]["sim"]
 
 
@@ -341,18 +345,24 @@ def test_354_docs_table_is_up_to_date(lone):
 
 
 def test_360_the_adopted_model_accounts_for_the_lone_warps_step():
-    """lone_warp_regions.json: the same ncu samples against the adopted model (the port's step order,
-    the preset's measured costs). The traversal step: GPU 303.1 / 305.4 cycles against 302.5 / 300.3
-    simulated on Sibenik's / Conference's primary rays (the study's step: 187.5), for 1.04-1.05x the
-    GPU's instructions; Sibenik generation 3 overshoots (609.7 against 709.9 cycles per step)."""
+    """lone_warp_regions.json: the same ncu samples against the adopted model (the port's step order and
+    triangle test, the preset's measured costs and the footprint chase's L2 latency, 284). The traversal
+    step: GPU 303.1 / 305.4 / 609.7 cycles against 298.1 / 296.4 / 600.1 simulated on Sibenik's and
+    Conference's primary rays and Sibenik's generation 3 (the study's step: 187.5 on Sibenik's primary
+    rays; with the L2 latency of 378, generation 3 took 709.9), for 1.04-1.07x the GPU's instructions.
+    The intersection is 1.12-1.35x faster in the simulator (1.29-1.54x with the study's triangle test),
+    for 1.10-1.12x the GPU's instructions (1.30-1.47x)."""
     lone = json.loads((RESULTS / "lone_warp_regions.json").read_text())
-    assert lone["port_schedule"] is True
+    assert lone["port_schedule"] is True and lone["port_triangle_test"] is True
     per_step = {c.split("/")[0] + "/" + c.split("/")[1]: (v["gpu"]["regions"]["traversal"]["cycles"] / v["gpu"]["steps"],
                                                          v["sim"]["regions"]["traversal"]["cycles"] / v["sim"]["steps"])
                 for c, v in lone["configs"].items()}
-    assert per_step["sibenik/1"] == pytest.approx((303.05, 302.46), abs=0.01)
-    assert per_step["conference/1"] == pytest.approx((305.37, 300.28), abs=0.01)
-    assert per_step["sibenik/3"] == pytest.approx((609.70, 709.92), abs=0.01)
+    assert per_step["sibenik/1"] == pytest.approx((303.05, 298.12), abs=0.01)
+    assert per_step["conference/1"] == pytest.approx((305.37, 296.39), abs=0.01)
+    assert per_step["sibenik/3"] == pytest.approx((609.70, 600.09), abs=0.01)
+    inter = {c: v["gpu"]["regions"]["intersection"]["cycles"] / v["sim"]["regions"]["intersection"]["cycles"]
+             for c, v in lone["configs"].items()}
+    assert all(1.11 <= r <= 1.36 for r in inter.values())
     assert all(v["validated"] and v["sim"]["steps"] == v["gpu"]["steps"] for v in lone["configs"].values())
 
 

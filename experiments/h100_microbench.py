@@ -4,12 +4,16 @@ preset. Writes JSON; the committed results live in results/h100/microbench_<gpu>
 tests on the CPU (tests/test_320_h100_correlation.py). CI never runs this script.
 
     python experiments/h100_microbench.py --out results/h100/microbench_h100.json
+    python experiments/h100_microbench.py --l2-footprint --out results/h100/l2_footprint_h200.json
+    python experiments/h100_microbench.py --l2-under-load --out results/h100/l2_under_load_h200.json
+    python experiments/h100_microbench.py --simulate-under-load results/h100/l2_under_load_simulated.json  # CPU
 """
 from __future__ import annotations
 
 import argparse
 import json
 import os
+import sys
 import time
 
 CHASE = r"""
@@ -23,28 +27,26 @@ extern "C" __global__ void chase(const unsigned int* __restrict__ next, int iter
     out[0] = t1 - t0;
     sink[0] = j;
 }
-extern "C" __global__ void chase_cg(const unsigned int* __restrict__ next, int iters, long long* out, unsigned int* sink)
+__device__ __forceinline__ unsigned int chase_cg_loads(const unsigned int* __restrict__ next, int warm_iters, int iters,
+                                                       long long* cycles)
 {
-    unsigned int j = 0;
-    for (int i = 0; i < iters; i++) { unsigned int v; asm volatile("ld.global.cg.u32 %0, [%1];" : "=r"(v) : "l"(next + j)); j = v; }
-    long long t0 = clock64();
-    for (int i = 0; i < iters; i++) { unsigned int v; asm volatile("ld.global.cg.u32 %0, [%1];" : "=r"(v) : "l"(next + j)); j = v; }
-    long long t1 = clock64();
-    out[0] = t1 - t0;
-    sink[0] = j;
-}
-extern "C" __global__ void chase_cg_warm(const unsigned int* __restrict__ next, int warm_iters, int iters,
-                                         long long* out, unsigned int* sink)
-{
-    // warm_iters dependent loads walk the whole cycle once (every line of the table is in L2), then
-    // iters more are timed from where the walk ended
+    // warm_iters dependent ld.global.cg loads (L1 bypassed), then iters more timed from where they ended
     unsigned int j = 0;
     for (int i = 0; i < warm_iters; i++) { unsigned int v; asm volatile("ld.global.cg.u32 %0, [%1];" : "=r"(v) : "l"(next + j)); j = v; }
     long long t0 = clock64();
     for (int i = 0; i < iters; i++) { unsigned int v; asm volatile("ld.global.cg.u32 %0, [%1];" : "=r"(v) : "l"(next + j)); j = v; }
-    long long t1 = clock64();
-    out[0] = t1 - t0;
-    sink[0] = j;
+    *cycles = clock64() - t0;
+    return j;
+}
+extern "C" __global__ void chase_cg(const unsigned int* __restrict__ next, int iters, long long* out, unsigned int* sink)
+{
+    sink[0] = chase_cg_loads(next, iters, iters, out);  // the timed loads continue the cycle past the warm ones
+}
+extern "C" __global__ void chase_cg_warm(const unsigned int* __restrict__ next, int warm_iters, int iters,
+                                         long long* out, unsigned int* sink)
+{
+    // warm_iters walks the whole cycle once (every line of the table is in L2) before the timed loads
+    sink[0] = chase_cg_loads(next, warm_iters, iters, out);
 }
 extern "C" __global__ void chase_under_load(const unsigned int* __restrict__ next, int warm_iters, int iters,
                                             const uint4* __restrict__ stream, unsigned int n16, long long duration,
@@ -53,16 +55,8 @@ extern "C" __global__ void chase_under_load(const unsigned int* __restrict__ nex
     // block 0, thread 0: the footprint chase (ld.global.cg through an L2-resident table); every other block
     // (one per SM: the launch asks for most of the SM's shared memory) streams ld.global.cg 16-B reads of an
     // L2-resident buffer for `duration` of its SM's cycles, which outlasts the chase
-    extern __shared__ unsigned int pad[];
     if (blockIdx.x == 0) {
-        if (threadIdx.x != 0) return;
-        unsigned int j = 0;
-        for (int i = 0; i < warm_iters; i++) { unsigned int v; asm volatile("ld.global.cg.u32 %0, [%1];" : "=r"(v) : "l"(next + j)); j = v; }
-        long long t0 = clock64();
-        for (int i = 0; i < iters; i++) { unsigned int v; asm volatile("ld.global.cg.u32 %0, [%1];" : "=r"(v) : "l"(next + j)); j = v; }
-        long long t1 = clock64();
-        out[0] = t1 - t0;
-        sink[0] = j + pad[0];
+        if (threadIdx.x == 0) sink[0] = chase_cg_loads(next, warm_iters, iters, out);
         return;
     }
     long long start = clock64();
@@ -208,6 +202,14 @@ def l2_under_load(cp, mod, rng, repeats: int = 3) -> list:
 
 
 def main() -> int:
+    if "--simulate-under-load" in sys.argv:  # CPU only: the simulator's side of --l2-under-load
+        i = sys.argv.index("--simulate-under-load")
+        out = sys.argv[i + 1]
+        res = simulate_under_load()
+        with open(out + ".tmp", "w") as f:
+            json.dump(res, f, indent=1)
+        os.replace(out + ".tmp", out)
+        return 0
     import cupy as cp
     import numpy as np
 
@@ -272,6 +274,116 @@ def main() -> int:
         json.dump(res, f, indent=1)
     print(json.dumps(res, indent=1))
     return 0
+
+
+
+# ---- the simulator's side of --l2-under-load (CPU: python experiments/h100_microbench.py --simulate-under-load) ----
+SIM_LOADED_TABLE_KB, SIM_LOADED_TIMED, SIM_LOADED_WARM = 64, 512, 512  # the GPU: 1 MB, 2048 (flat with size)
+
+
+def under_load_program(threads_per_block: int = 512):
+    """The same launch as chase_under_load for the simulator: block 0's thread 0 chases (global loads,
+    which the caller's config keeps out of L1, as ld.global.cg), every other block streams 16-B loads
+    of an L2-resident buffer, 16 per loop trip, for `duration` of its SM's cycles."""
+    from simt_sim.builder import KernelBuilder
+
+    b = KernelBuilder("chase_under_load")
+    b.declare_params("next", "warm", "iters", "stream", "n16", "duration", "out", "loads")
+    b.shared(40 * 1024)  # one block per SM (the H100 / H200 presets' 64 KB of shared memory)
+    block = b.s2r("ctaid")
+    with b.if_(b.isetp("eq", block, 0)):
+        with b.if_(b.isetp("eq", b.s2r("tid"), 0)):
+            j = b.mov(0)
+            t0 = b.reg()
+            for phase, n in (("warm", "warm"), ("timed", "iters")):
+                if phase == "timed":
+                    b.s2r("clock", out=t0)
+                k = b.mov(0)
+                with b.while_(lambda: b.isetp("lt", k, b.param(n))):
+                    with b.scope():
+                        b.ld("global", b.imad(j, 4, b.param("next")), out=j)
+                    b.iadd(k, 1, out=k)
+            b.st("global", b.param("out"), b.isub(b.s2r("clock"), t0))
+            b.st("global", b.param("out"), j, offset=4)
+        b.exit()
+    start = b.s2r("clock")
+    mask = b.iadd(b.param("n16"), -1)  # n16 is a power of two
+    i = b.and_(b.global_thread_id(), mask)
+    step = b.imul(b.s2r("nctaid"), threads_per_block)
+    base = b.param("stream")
+    n = b.mov(0)
+    acc = b.mov(0)
+    vals = [b.vreg(4) for _ in range(16)]  # 16 loads in flight per thread, as nvcc allocates them
+    with b.while_(lambda: b.isetp("lt", b.isub(b.s2r("clock"), start), b.param("duration"))):
+        for v in vals:
+            with b.scope():
+                b.ld("global", b.imad(i, 16, base), width=4, out=v)
+            b.and_(b.iadd(i, step), mask, out=i)
+        for v in vals:  # the GPU kernel folds every loaded word into acc
+            with b.scope():
+                b.xor(acc, b.xor(b.xor(v[0], v[1]), b.xor(v[2], v[3])), out=acc)
+        b.iadd(n, 16, out=n)
+    b.atom("global", "add", b.param("loads"), n)
+    b.st("global", b.param("out"), acc, offset=8, guard=b.isetp("eq", acc, 0x12345678))
+    return b.build()
+
+
+def simulate_under_load(preset_name: str = "H200", stream_blocks=LOADED_STREAM_BLOCKS, threads: int = 512) -> dict:
+    """The loaded-L2 chase on the preset (global loads uncached in L1): cycles per chased load and the
+    streamed GB/s at each number of streaming SMs."""
+    import numpy as np
+
+    import gpu_timing_correlation as G
+    from simt_sim.config import preset
+    from simt_sim.device import Device
+
+    cfg = preset(preset_name).with_(l1_caches_global=False)
+    rng = np.random.default_rng(0)
+    n_lines = SIM_LOADED_TABLE_KB * 1024 // 128
+    idx = rng.permutation(n_lines) * 32
+    nxt = np.zeros(n_lines * 32, np.uint32)
+    nxt[idx] = np.roll(idx, -1)
+    n16 = LOADED_STREAM_MB * 1024 * 1024 // 16
+    prog = under_load_program(threads)
+    # the chase alone, to size the streams' duration: they outlast it at every load
+    rows = []
+    duration = None
+    for blocks in stream_blocks:
+        dev = Device(cfg)
+        table, stream = dev.upload(nxt), dev.malloc(16 * n16)
+        out, loads = dev.malloc(8), dev.upload(np.zeros(1, np.uint32))
+        if blocks:  # the buffer L2-resident, as the GPU's warm launch leaves it
+            G._warm_l2(dev, stream, 16 * n16)
+        dur = duration if duration is not None else 1
+        st = dev.launch(prog, 1 + blocks, threads, {"next": table, "warm": SIM_LOADED_WARM, "iters": SIM_LOADED_TIMED,
+                                                    "stream": stream, "n16": n16, "duration": dur, "out": out,
+                                                    "loads": loads})
+        cyc = int(dev.download(out, 1)[0]) / SIM_LOADED_TIMED
+        if duration is None:  # the unloaded chase: 1.5x its whole time, the loaded chase is at most 2x slower
+            duration = int(3 * (SIM_LOADED_WARM + SIM_LOADED_TIMED) * cyc)
+        n_loads = int(dev.download(loads, 1)[0])
+        gbps = n_loads * 16 / (duration / (cfg.core_mhz * 1e6)) / 1e9 if blocks else 0.0
+        rows.append({"stream_blocks": blocks, "cycles_per_load": cyc, "stream_gbps": gbps, "cycles": st.cycles})
+        print(f"{blocks:4d} streaming SMs  {cyc:7.1f} cycles per chased load  {gbps:8.0f} GB/s streamed", flush=True)
+    return {"preset": preset_name, "table_kb": SIM_LOADED_TABLE_KB, "timed_loads": SIM_LOADED_TIMED,
+            "warm_loads": SIM_LOADED_WARM, "stream_mb": LOADED_STREAM_MB, "threads_per_stream_block": threads,
+            "duration_cycles": duration, "l2_under_load": rows}
+
+
+UNDER_LOAD_BEGIN, UNDER_LOAD_END = "<!-- l2-under-load:begin -->", "<!-- l2-under-load:end -->"
+
+
+def under_load_markdown(gpu: dict, sim: dict) -> str:
+    """The docs table of the loaded-L2 chase: GPU against the simulator per number of streaming SMs."""
+    s_rows = {r["stream_blocks"]: r for r in sim["l2_under_load"]}
+    out = [f"| streaming SMs | GPU cycles per chased load | {sim['preset']} preset | GPU streamed GB/s | "
+           "preset |", "|---:|---:|---:|---:|---:|"]
+    for r in gpu["l2_under_load"]:
+        m = s_rows.get(r["stream_blocks"])
+        cells = [str(r["stream_blocks"]), f"{r['median_cycles']:.1f}", f"{m['cycles_per_load']:.1f}" if m else "",
+                 f"{r['stream_gbps']:.0f}", f"{m['stream_gbps']:.0f}" if m else ""]
+        out.append("| " + " | ".join(cells) + " |")
+    return "\n".join(out)
 
 
 if __name__ == "__main__":

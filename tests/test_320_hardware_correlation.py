@@ -273,3 +273,39 @@ def test_328_block_launch_analysis_and_simulator_side():
     # rays, 12288 blocks over 132 SMs x 25 slots = 3.7 blocks per slot, so 2.7 refills per slot in
     # 129 us x 1980 MHz = 255K cycles: 2.7 x 390 / 255K = 0.4%
     assert 2.7 * (res["R24_spin20000"]["refill_gap_cycles_median"] - 52) / (129.0 * 1980) < 0.005
+
+
+def test_320_l2_latency_under_load():
+    """results/h100/l2_under_load_h200.json (`h100_microbench.py --l2-under-load`, the device machine's
+    H200): the chase in block 0 while L other blocks, one per SM, stream 16-B ld.global.cg reads of an
+    L2-resident 16 MB buffer. The GPU's L2 latency holds to 16 streaming SMs (281-291 cycles at up to
+    2.8 TB/s), then grows: 296.8 at 33 SMs (5.5 TB/s), 344.2 at 66 (9.0 TB/s), 379.8 at 99 and 539.5
+    at 131, where the stream saturates at 9.6 TB/s (81 B per bank and clock for 60 banks: the H200
+    preset's 76 is the H100's). l2_under_load_simulated.json, the same launch on the H200 preset: the
+    unloaded chase 288.7, and one SM streams 1.3x the GPU's (the preset's 1024 MSHRs x 32 B in flight
+    against the GPU's about 84-88 B per SM cycle); at the preset's L2 peak (66 SMs, 9.0 TB/s) the
+    simulated latency is 498.5 against the GPU's 344.2: the model queues more at saturation (the
+    traversal kernels load L2 to about 5%, where neither side queues)."""
+    gpu = json.loads((RESULTS / "l2_under_load_h200.json").read_text())
+    rows = {r["stream_blocks"]: r for r in gpu["l2_under_load"]}
+    assert gpu["table_kb"] == 1024 and gpu["timed_loads"] == 2048 and sorted(rows) == [0, 4, 16, 33, 66, 99, 131]
+    lat = {k: r["median_cycles"] for k, r in rows.items()}
+    assert all(280 <= lat[k] <= 292 for k in (0, 4, 16))
+    assert lat[33] < lat[66] < lat[99] < lat[131] == pytest.approx(539.5, abs=0.05)
+    assert rows[131]["stream_gbps"] == pytest.approx(9562, abs=1) and rows[99]["stream_gbps"] > 9600
+    sim = json.loads((RESULTS / "l2_under_load_simulated.json").read_text())
+    srows = {r["stream_blocks"]: r for r in sim["l2_under_load"]}
+    assert sim["preset"] == "H200" and sim["table_kb"] == 64
+    assert srows[0]["cycles_per_load"] == pytest.approx(288.7, abs=0.05)
+    for k in (4, 16, 33):  # below saturation: the same latency within 4%, 1.3x the GPU's stream per SM
+        assert srows[k]["cycles_per_load"] == pytest.approx(lat[k], rel=0.04)
+        assert 1.25 <= srows[k]["stream_gbps"] / rows[k]["stream_gbps"] <= 1.33
+    assert srows[66]["cycles_per_load"] == pytest.approx(498.5, abs=0.05)
+    assert srows[66]["stream_gbps"] == pytest.approx(rows[66]["stream_gbps"], rel=0.01)
+    # the docs table is what the two files give
+    import sys
+    sys.path.insert(0, str(RESULTS.parents[1] / "experiments"))
+    import h100_microbench as H
+    text = (RESULTS.parents[1] / "docs" / "hardware_correlation.md").read_text()
+    block = text.split(H.UNDER_LOAD_BEGIN)[1].split(H.UNDER_LOAD_END)[0]
+    assert block.strip() == H.under_load_markdown(gpu, sim).strip()

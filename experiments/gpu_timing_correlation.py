@@ -71,7 +71,7 @@ PORT_SCHEDULE = True
 # and the ray-triangle test as the ports' SASS runs it (build_kernel's port_triangle_test: nvcc's IEEE
 # reciprocal with its range check, branch and Newton step; batch tracing's intersection re-reads the triangle
 # pointer per triangle); the records before it was adopted say "port_triangle_test": false or nothing
-PORT_TRIANGLE_TEST = False
+PORT_TRIANGLE_TEST = True
 # the committed measurement of batch tracing ran gpu_kernels.cu's earlier leaf collection, the while-while
 # loop batch.py had before its fix (append in the step that reaches a leaf); the port now has batch.py's
 # loop, but until it is measured again batch tracing is not re-simulated (set True with a new measurement)
@@ -1257,9 +1257,10 @@ def report_markdown(measured: dict, ncu: dict, simulated: dict, n_sm=COMPARED_SM
     for k, v in s["ranking"].items():
         out.append(f"| {k} | {v['fastest_measured']} | {v['fastest_simulated']} | {v['spearman']:.2f} |")
     if before is not None:
-        out += ["", "Before and after adopting the port's step order and the three measured costs "
-                "(`timing_simulated_study_step.json` against `timing_simulated.json`; the speed by CUDA events, and over "
-                "ncu's kernel duration where ncu profiled the configuration):", "",
+        out += ["", "Before and after adopting the port's programs (step order, triangle test), the three measured "
+                "costs and the footprint chase's L2 latency (`timing_simulated_study_step.json` against "
+                "`timing_simulated.json`; the speed by CUDA events, and over ncu's kernel duration where ncu profiled "
+                "the configuration):", "",
                 adoption_markdown(adoption_rows(measured, ncu, simulated, before, n_sm))]
     if any(r["kernel"] in BATCH for r in cmp["rows"]) and not all(r["kernel"] in BATCH for r in cmp["rows"]):
         # the depth-first kernels alone (batch rows may come from an older simulation: each record says)

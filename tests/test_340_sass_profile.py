@@ -506,7 +506,8 @@ def test_362_the_occupancy_sweep_on_the_adopted_model():
     -1.5% to +6.0% at 1-16 blocks per SM and +13.8% at 32 (before: +19% to +48%); Sibenik generation 3
     is 7.3-13.5% slow at every k. The lone warps, GPU over simulated time: 1.04-1.12 on primary rays
     (before 1.55-1.59), 0.89 on Sibenik generation 3. The 32-block records equal the full-occupancy
-    comparison's persistent ones (the same programs and machine)."""
+    comparison's persistent ones of that model (timing_simulated_l2_378.json: L2 378, the study's triangle
+    test; the sweep was not re-simulated with the footprint chase's L2 latency and the port's triangle test)."""
     meas, sim, before = _load("occupancy_measured.json"), _load("occupancy_simulated.json"), \
         _load("occupancy_simulated_study_step.json")
     recs = {k: v for k, v in sim.items() if "blocks_per_sm" in v}
@@ -521,7 +522,7 @@ def test_362_the_occupancy_sweep_on_the_adopted_model():
     ratio = OS.single_ratios(meas, sim)
     assert all(1.03 <= ratio[c] <= 1.13 for c in ratio if "/1/" in c)
     assert all(ratio[c] == pytest.approx(0.89, abs=0.005) for c in ratio if "/3/" in c)
-    full = _load("timing_simulated.json")
+    full = _load("timing_simulated_l2_378.json")  # the same model (L2 378, the study's triangle test)
     for c in ("sibenik/1/persistent", "sibenik/3/persistent", "conference/1/persistent"):
         assert sim[f"{c}@32"]["mrays_per_s"] == full[f"{c}@132"]["mrays_per_s"]
     text = (ROOT / "docs" / "hardware_correlation.md").read_text()

@@ -19,8 +19,9 @@ throughput (high k).
     python experiments/occupancy_sweep.py ldc-whatif MEASURED SIMULATED  # the port's in-loop LDC, as a program what-if
     python experiments/occupancy_sweep.py calibrate-branches MEASURED SIMULATED  # fit the branch knobs, then try
                         # them on the whole card at 2 and 32 blocks per SM (a what-if; no preset changes)
-    python experiments/occupancy_sweep.py lone-warp-regions MEASURED TGZ OUT  # one warp per SASS instruction
-                        # (gpu_single_warp_profile.sh's ncu source pages) against per-instruction simulated cycles
+    python experiments/occupancy_sweep.py lone-warp-regions MEASURED TGZ OUT [--port-triangle-test]  # one warp
+                        # per SASS instruction (gpu_single_warp_profile.sh's ncu source pages) against per-instruction
+                        # simulated cycles (lone_warp_regions.json was made with --port-triangle-test)
     python experiments/occupancy_sweep.py port-schedule-whatif MEASURED LONE OUT     # the port's step order and
     python experiments/occupancy_sweep.py port-schedule-full MEASURED OUT [--jobs 2]  # three measured costs: one
     python experiments/occupancy_sweep.py port-schedule-correlation TIMING_MEASURED TIMING_NCU OUT [--jobs N]
@@ -31,7 +32,8 @@ Committed: results/h100/occupancy_measured.json; the diagnosis on the study's st
 without the measured costs: occupancy_simulated_study_step.json (test_345-350),
 lone_warp_regions_study_step.json (test_351-354), port_schedule_whatif.json (test_355-359); the adopted
 model (the port's step order, depth_first's port_schedule, and the presets' costs; the defaults here now):
-occupancy_simulated.json (test_362), lone_warp_regions.json (test_353, test_360).
+occupancy_simulated.json (test_362; with the L2 latency of 378, before the footprint chase), and, with the
+port's triangle test and the L2 latency of 284, lone_warp_regions.json (test_353, test_360).
 """
 from __future__ import annotations
 

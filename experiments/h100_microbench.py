@@ -102,15 +102,20 @@ extern "C" __global__ void stream_read(const uint4* __restrict__ a, size_t n, un
 """
 
 
+def chase_table(rng, n_lines: int, stride_words: int = 32):
+    """The pointer-chase table: n_lines lines of stride_words words in one random cycle (each visited
+    line's first word holds the next line's word index)."""
+    import numpy as np
+    idx = rng.permutation(n_lines) * stride_words
+    nxt = np.zeros(n_lines * stride_words, np.uint32)
+    nxt[idx] = np.roll(idx, -1)
+    return nxt
+
+
 def chase_cycles(cp, mod, kernel, n_words, stride_words, iters, rng):
     """Average cycles per dependent load over a random cyclic permutation of lines."""
     import numpy as np
-    n_lines = max(2, n_words // stride_words)
-    order = rng.permutation(n_lines)
-    nxt = np.zeros(n_lines * stride_words, np.uint32)
-    idx = order * stride_words
-    nxt[idx] = np.roll(idx, -1)
-    d_next = cp.asarray(nxt)
+    d_next = cp.asarray(chase_table(rng, max(2, n_words // stride_words), stride_words))
     out = cp.zeros(1, cp.int64)
     sink = cp.zeros(1, cp.uint32)
     fn = mod.get_function(kernel)
@@ -134,11 +139,7 @@ def l2_footprint(cp, mod, rng, repeats: int = 3) -> list:
     rows = []
     for kb in L2_FOOTPRINTS_KB:
         n_lines = kb * 1024 // 128
-        order = rng.permutation(n_lines)
-        nxt = np.zeros(n_lines * 32, np.uint32)
-        idx = order * 32
-        nxt[idx] = np.roll(idx, -1)
-        d_next = cp.asarray(nxt)
+        d_next = cp.asarray(chase_table(rng, n_lines))
         out, sink = cp.zeros(1, cp.int64), cp.zeros(1, cp.uint32)
         fn = mod.get_function("chase_cg_warm")
         cyc = []
@@ -162,11 +163,7 @@ LOADED_TABLE_KB, LOADED_TIMED, LOADED_STREAM_MB = 1024, 2048, 16
 def l2_under_load(cp, mod, rng, repeats: int = 3) -> list:
     import numpy as np
     n_lines = LOADED_TABLE_KB * 1024 // 128
-    order = rng.permutation(n_lines)
-    nxt = np.zeros(n_lines * 32, np.uint32)
-    idx = order * 32
-    nxt[idx] = np.roll(idx, -1)
-    d_next = cp.asarray(nxt)
+    d_next = cp.asarray(chase_table(rng, n_lines))
     n16 = LOADED_STREAM_MB * 1024 * 1024 // 16
     stream = cp.arange(4 * n16, dtype=cp.uint32)
     out, loads, sink = cp.zeros(1, cp.int64), cp.zeros(1, cp.uint64), cp.zeros(2, cp.uint32)
@@ -340,9 +337,7 @@ def simulate_under_load(preset_name: str = "H200", stream_blocks=LOADED_STREAM_B
     cfg = preset(preset_name).with_(l1_caches_global=False)
     rng = np.random.default_rng(0)
     n_lines = SIM_LOADED_TABLE_KB * 1024 // 128
-    idx = rng.permutation(n_lines) * 32
-    nxt = np.zeros(n_lines * 32, np.uint32)
-    nxt[idx] = np.roll(idx, -1)
+    nxt = chase_table(rng, n_lines)
     n16 = LOADED_STREAM_MB * 1024 * 1024 // 16
     prog = under_load_program(threads)
     # the chase alone, to size the streams' duration: they outlast it at every load

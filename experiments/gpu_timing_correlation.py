@@ -77,6 +77,17 @@ PORT_TRIANGLE_TEST = True
 # loop, but until it is measured again batch tracing is not re-simulated (set True with a new measurement)
 BATCH_PORT_CURRENT = True
 TIMED_LAUNCHES = 9
+# the queued timing (measure-queued): a spin kernel of SPIN_CYCLES (~100 us at 1980 MHz) ahead of each timed
+# launch covers the host's launch latency (CuPy's ~10 us), so the events time the kernel as a GPU with a queue
+# of launches runs it, which is what the simulator times
+SPIN_CYCLES = 200_000
+SPIN_SOURCE = r"""
+extern "C" __global__ void spin(long long cycles)
+{
+    const long long t0 = clock64();
+    while (clock64() - t0 < cycles) { }
+}
+"""
 BATCH_REPEATS = 3
 
 # Nsight Compute metrics: counts (summed over the launches of a configuration, ratios formed
@@ -248,8 +259,19 @@ class GPU:
         return grid
 
     # -- batch tracing -----------------------------------------------------------------------------------
-    def batch_run(self, variant, rays_np, rays, count: bool, timed: bool):
-        """The host loop of traversal_programs.batch.trace_batch; returns (t, tri, info)."""
+    def spin(self, cycles: int) -> None:
+        """One warp that spins for `cycles` SM cycles: launched ahead of a timed launch, it keeps the
+        GPU busy while the host hands the timed kernel over, so the start event is recorded when the
+        spin ends and the timed span holds no host launch latency (the queued timing)."""
+        cp = self.cp
+        if "spin" not in self.fn:
+            self.fn["spin"] = cp.RawKernel(SPIN_SOURCE, "spin")
+        self.fn["spin"]((1,), (32,), (np.int64(cycles),))
+
+    def batch_run(self, variant, rays_np, rays, count: bool, timed: bool, spin_cycles: int = 0):
+        """The host loop of traversal_programs.batch.trace_batch; returns (t, tri, info). spin_cycles:
+        a spin kernel ahead of each launch that follows a host read (the collect and intersect
+        launches), so their events time the GPU alone (queued timing)."""
         cp = self.cp
         n = len(rays_np)
         collect = BATCH[variant] + ("_count" if count else "")
@@ -280,6 +302,8 @@ class GPU:
             cgrid = grid if variant == "batch" else min(grid, self.n_sm * self.blocks_per_sm(collect))
             ev = [cp.cuda.Event() for _ in range(5)] if timed else None
             if timed:
+                if spin_cycles:
+                    self.spin(spin_cycles)
                 ev[0].record()
             self.f(collect)((cgrid,), (BLOCK,), (rays, self.nodes, d_state, stacks, np.int32(n), lists[cur],
                                                  np.int32(n_active), cand, np.int32(lim), np.int32(lim), cand_count,
@@ -292,6 +316,8 @@ class GPU:
                 ev[2].record()
             n_next, n_tasks = (int(x) for x in ctr[:2].get())
             if timed:  # after the host read, so that its latency is not counted as kernel time
+                if spin_cycles and n_tasks:
+                    self.spin(spin_cycles)
                 ev[3].record()
             if n_tasks:
                 intersect((-(-n_tasks // BLOCK),), (BLOCK,), (rays, self.tris, d_state, task_ray, task_slot,
@@ -512,6 +538,98 @@ def measure(data_dir: str, out_path: str, cubin: str) -> None:
                     print(f"{key(s, g, k):32s} {rec['mrays_per_s']:9.1f} Mrays/s  valid {rec['validated']}"
                           f"/{rec['count_run']['validated']}  T {rec['count_run']['step_efficiency']:.4f} "
                           f"I {rec['count_run']['test_efficiency']:.4f}  ({time.time() - t0:.1f} s)", flush=True)
+                except Exception as e:  # recorded, the sweep goes on
+                    res["errors"][key(s, g, k)] = repr(e)
+                    print(f"{key(s, g, k)}: ERROR {e!r}", flush=True)
+                write_json_atomic(out_path, res)
+            del rays, results
+    write_json_atomic(out_path, res)
+
+
+def measure_queued(data_dir: str, out_path: str, cubin: str, kernels=None) -> None:
+    """Every configuration timed twice in one session: as `measure` does (isolated: the start event on
+    an idle GPU, so the span includes the host's launch latency) and queued (a spin kernel ahead of the
+    launch, SPIN_CYCLES), with the hits checked; and the spin kernel alone both ways (the launch
+    latency the isolated span adds)."""
+    import cupy as cp
+
+    data_dir = Path(data_dir)
+    gpu = GPU(Path(cubin))
+    p = gpu.props
+    res = {"device": p["name"].decode(), "sm_count": gpu.n_sm, "clock_mhz": p["clockRate"] / 1000,
+           "cupy": cp.__version__, "width": WIDTH, "height": HEIGHT, "block": BLOCK,
+           "timed_launches": TIMED_LAUNCHES, "batch_repeats": BATCH_REPEATS, "spin_cycles": SPIN_CYCLES,
+           "measured_at": time.strftime("%Y-%m-%d %H:%M:%S"), "configs": {}, "errors": {}}
+
+    def timed(launch, before, queued: bool) -> float:
+        before()
+        if queued:
+            gpu.spin(SPIN_CYCLES)
+        a, b = cp.cuda.Event(), cp.cuda.Event()
+        a.record()
+        launch()
+        b.record()
+        b.synchronize()
+        return cp.cuda.get_elapsed_time(a, b)
+
+    # the launch latency alone: a 10 us spin (19,800 cycles), isolated and queued
+    probe = {}
+    for mode in ("isolated", "queued"):
+        ms = [timed(lambda: gpu.spin(19_800), lambda: None, mode == "queued") for _ in range(TIMED_LAUNCHES + 1)]
+        probe[mode] = float(np.median(ms[1:]))
+    res["spin_10us_ms"] = probe
+    print("spin 10 us:", probe, flush=True)
+    res["scenes"] = _prepare_data(data_dir)
+    write_json_atomic(out_path, res)
+    for s in SCENES:
+        d = np.load(data_dir / f"{s}.npz")
+        gpu.upload_scene(d)
+        for g in GENERATIONS:
+            rays_np = d[f"rays{g}"].astype(np.float32)
+            ref_t, ref_tri = d[f"ref_t{g}"], d[f"ref_tri{g}"]
+            n = len(rays_np)
+            rays = cp.asarray(rays_np)
+            results = cp.empty((n, 2), cp.int32)
+            ray_counter = cp.zeros(1, cp.int32)
+            counters = cp.zeros(4, cp.uint64)
+            for k in DF_KERNELS + tuple(BATCH):
+                if kernels and k not in kernels:
+                    continue
+                t0 = time.time()
+                try:
+                    rec = {"rays": n}
+                    if k in BATCH:
+                        for mode, spin in (("isolated", 0), ("queued", SPIN_CYCLES)):
+                            runs = []
+                            for _ in range(BATCH_REPEATS):
+                                t, tri, info = gpu.batch_run(k, rays_np, rays, count=False, timed=True,
+                                                             spin_cycles=spin)
+                                runs.append(info)
+                            check = hit_check(t, tri, ref_t, ref_tri)
+                            ms = [r["kernel_ms"] for r in runs]
+                            i = int(np.argsort(ms)[len(ms) // 2])
+                            rec[mode] = {"kernel_ms": float(np.median(ms)), "kernel_ms_all": ms,
+                                         "kernel_ms_by_phase": runs[i]["kernel_ms_by_phase"],
+                                         "passes": info["passes"], "validated": check["validated"]}
+                    else:
+                        def launch():
+                            gpu.df_launch(k, rays, n, results, ray_counter, counters)
+
+                        for mode in ("isolated", "queued"):
+                            results.fill(-7)
+                            ms = [timed(launch, lambda: ray_counter.fill(0), mode == "queued")
+                                  for _ in range(TIMED_LAUNCHES + 1)]
+                            r = results.get()
+                            check = hit_check(r[:, 0].view(np.float32), r[:, 1], ref_t, ref_tri)
+                            rec[mode] = {"kernel_ms": float(np.median(ms[1:])), "kernel_ms_all": ms[1:],
+                                         "validated": check["validated"]}
+                    rec["validated"] = rec["isolated"]["validated"] and rec["queued"]["validated"]
+                    for mode in ("isolated", "queued"):
+                        rec[mode]["mrays_per_s"] = n / (rec[mode]["kernel_ms"] / 1e3) / 1e6
+                    res["configs"][key(s, g, k)] = rec
+                    print(f"{key(s, g, k):32s} isolated {rec['isolated']['mrays_per_s']:8.1f}  queued "
+                          f"{rec['queued']['mrays_per_s']:8.1f} Mrays/s  valid {rec['validated']} "
+                          f"({time.time() - t0:.1f} s)", flush=True)
                 except Exception as e:  # recorded, the sweep goes on
                     res["errors"][key(s, g, k)] = repr(e)
                     print(f"{key(s, g, k)}: ERROR {e!r}", flush=True)
@@ -1318,6 +1436,11 @@ def main(argv=None) -> int:
     p.add_argument("data")
     p.add_argument("out")
     p.add_argument("--cubin", default="gpu_kernels.cubin")
+    p = sub.add_parser("measure-queued", help="every configuration timed isolated and queued (a spin kernel ahead)")
+    p.add_argument("data")
+    p.add_argument("out")
+    p.add_argument("--cubin", default="gpu_kernels.cubin")
+    p.add_argument("--kernels", nargs="*")
     p = sub.add_parser("ncu-pass")
     p.add_argument("data")
     p.add_argument("part", choices=("df", "batch"))
@@ -1355,6 +1478,8 @@ def main(argv=None) -> int:
         pack(a.folder, a.wheels)
     elif a.cmd == "measure":
         measure(a.data, a.out, a.cubin)
+    elif a.cmd == "measure-queued":
+        measure_queued(a.data, a.out, a.cubin, a.kernels)
     elif a.cmd == "ncu-pass":
         ncu_pass(a.data, a.part, a.scene, a.gen, a.manifest, a.cubin)
     elif a.cmd == "ncu-metrics":

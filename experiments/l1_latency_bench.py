@@ -91,6 +91,34 @@ extern "C" __global__ void fill(uint4* a, size_t n)
     for (size_t i = blockIdx.x * (size_t)blockDim.x + threadIdx.x; i < n; i += (size_t)gridDim.x * blockDim.x)
         a[i] = make_uint4(i, 1, 2, 3);
 }
+// The occupancy chase: W warps on every SM, each lane in one of k groups of 32 / k consecutive lanes that
+// load the same 16 B (a broadcast, as coherent rays fetch one node), so a request is k lines of one sector
+// each. A warp's slot on its SM comes from a per-SM counter; chain c = slot * k + group starts at line
+// (smid * sm_offset + c * chain_stride) mod n_lines and steps as the table says (16-B entries, 8 per line).
+extern "C" __global__ void chase_sm(const unsigned* __restrict__ table, unsigned line_mask, unsigned group_shift,
+                                    unsigned sm_offset, unsigned chain_stride, int iters, unsigned* counters,
+                                    long long* spans, unsigned* smids, unsigned* sink)
+{
+    __shared__ unsigned base;
+    unsigned smid;
+    asm volatile("mov.u32 %0, %%smid;" : "=r"(smid));
+    if (threadIdx.x == 0) base = atomicAdd(&counters[smid], blockDim.x >> 5);
+    __syncthreads();
+    const unsigned k = 32u >> group_shift;
+    const unsigned chain = (base + (threadIdx.x >> 5)) * k + ((threadIdx.x & 31) >> group_shift);
+    unsigned p = ((smid * sm_offset + chain * chain_stride) & line_mask) * 8;
+    for (int i = 0; i < iters; i++) p = step<16, false>(table, p);  // warm-up pass
+    __syncthreads();
+    long long t0 = clock64();
+    for (int i = 0; i < iters; i++) p = step<16, false>(table, p);
+    __syncthreads();
+    long long t1 = clock64();
+    if (threadIdx.x == 0) {
+        spans[blockIdx.x] = t1 - t0;
+        smids[blockIdx.x] = smid;
+    }
+    if (p == 0xffffffffu) sink[0] = p;
+}
 extern "C" __global__ void chase4_l1(const unsigned* t, const unsigned* s, int n, long long* o, unsigned* m, unsigned* k) { chase<4, false>(t, s, n, o, m, k); }
 extern "C" __global__ void chase4_l2(const unsigned* t, const unsigned* s, int n, long long* o, unsigned* m, unsigned* k) { chase<4, true>(t, s, n, o, m, k); }
 extern "C" __global__ void chase16_l1(const unsigned* t, const unsigned* s, int n, long long* o, unsigned* m, unsigned* k) { chase<16, false>(t, s, n, o, m, k); }
@@ -217,25 +245,114 @@ def l2_retention(cp, mod, n_sm: int, sink) -> dict:
     return out
 
 
+# ------------------------------------------------------------- the occupancy chase (chase_sm), GPU side
+# Where a full GPU spends its time per L1 miss: 16-B broadcast loads (k lines of one sector per request, as
+# coherent rays fetch nodes) with W warps on every SM, from an L1-resident table ("hit") and from an
+# L2-resident one that no SM's chains revisit ("miss": every timed load misses L1 and hits L2).
+SM_WARPS = (1, 2, 4, 8, 16, 32, 64)  # 1: one warp on the whole GPU; 64: two 1024-thread blocks per SM
+SM_LINES = (1, 2, 4)
+SM_ITERS = 256  # per pass (a warm-up pass, then the timed one)
+SM_TABLES = {  # name: (lines, chain stride, SM offset); "miss" steps by the SM's chain count
+    "hit": (128, 17, 37),         # 16 KB: L1-resident, every line in a chain's warm-up pass (128 < its loads)
+    "miss": (131072, 1, 4099),    # 16 MB: L2-resident; an SM's chains cover distinct lines (chains x 2 passes)
+}
+HIT_STEP_LINES = STEP_LINES
+
+
+def sm_key(table: str, lines: int, warps: int) -> str:
+    return f"{table}_k{lines}_W{warps}"
+
+
+def sm_shape(warps: int, n_sm: int) -> tuple[int, int]:
+    """(blocks, threads per block) with `warps` warps on every SM (one warp in all for 1)."""
+    if warps == 1:
+        return 1, 32
+    if warps <= 32:
+        return n_sm, 32 * warps
+    return n_sm * (warps // 32), 1024
+
+
+def sm_chains(warps: int, lines: int) -> int:
+    return warps * lines
+
+
+def sm_table_words(table: str, warps: int, lines: int) -> np.ndarray:
+    """16-B entries {next, 0, 0, 0}, 8 per 128-B line; only a line's first entry is chased. Entry
+    8L holds 8 next(L): "hit" next(L) = L + 5, "miss" next(L) = L + (the SM's chains), mod the lines,
+    so that a "miss" chain never meets another chain of its SM within its two passes."""
+    n, _, _ = SM_TABLES[table]
+    step = HIT_STEP_LINES if table == "hit" else sm_chains(warps, lines)
+    if table == "miss" and step * 2 * SM_ITERS > n:
+        raise ValueError(f"{warps} warps x {lines} lines: the chains would revisit lines")
+    t = np.zeros((n * 8, 4), np.uint32)
+    t[::8, 0] = ((np.arange(n) + step) % n) * 8
+    return t.ravel()
+
+
+def sm_args(table: str, lines: int) -> dict:
+    n, stride, offset = SM_TABLES[table]
+    return {"line_mask": n - 1, "group_shift": (32 // lines).bit_length() - 1, "sm_offset": offset,
+            "chain_stride": stride}
+
+
+def measure_sm(out_path: str, repeats: int = 3) -> None:
+    import cupy as cp
+
+    dev = cp.cuda.Device()
+    props = cp.cuda.runtime.getDeviceProperties(dev.id)
+    n_sm = props["multiProcessorCount"]
+    mod = cp.RawModule(code=CUDA, options=("-std=c++17",))
+    fn, rd = mod.get_function("chase_sm"), mod.get_function("stream_read16")
+    res = {"device": props["name"].decode(), "n_sm": n_sm, "clock_khz": props["clockRate"], "iters": SM_ITERS,
+           "tables": {k: {"lines": v[0], "chain_stride": v[1], "sm_offset": v[2]} for k, v in SM_TABLES.items()},
+           "results": {}}
+    sink = cp.zeros(1, cp.uint32)
+    counters = cp.zeros(n_sm + 32, cp.uint32)
+    for table in SM_TABLES:
+        for lines in SM_LINES:
+            a = sm_args(table, lines)
+            for warps in SM_WARPS:
+                t = cp.asarray(sm_table_words(table, warps, lines))
+                rd((n_sm * 8,), (256,), (t, np.uint64(t.nbytes // 16), sink))  # L2-resident
+                blocks, threads = sm_shape(warps, n_sm)
+                spans, smids = cp.zeros(blocks, cp.int64), cp.zeros(blocks, cp.uint32)
+                cyc = []
+                for _ in range(repeats):
+                    counters.fill(0)
+                    fn((blocks,), (threads,), (t, np.uint32(a["line_mask"]), np.uint32(a["group_shift"]),
+                                               np.uint32(a["sm_offset"]), np.uint32(a["chain_stride"]),
+                                               np.int32(SM_ITERS), counters, spans, smids, sink))
+                    dev.synchronize()
+                    cyc.append(spans.get() / SM_ITERS)
+                    per_sm = counters.get()[:n_sm]
+                cyc = np.concatenate(cyc)
+                r = res["results"][sm_key(table, lines, warps)] = {
+                    "table": table, "lines": lines, "warps_per_sm": warps,
+                    "cycles_per_load_median": float(np.median(cyc)), "cycles_per_load_min": float(cyc.min()),
+                    "cycles_per_load_max": float(cyc.max()),
+                    "warps_on_sm_max": int(per_sm.max()), "warps_on_sm_min": int(per_sm[per_sm > 0].min())}
+                print(f"{sm_key(table, lines, warps):14s} {r['cycles_per_load_median']:8.1f} cycles/load "
+                      f"(min {r['cycles_per_load_min']:.1f} max {r['cycles_per_load_max']:.1f}; sm warps "
+                      f"{r['warps_on_sm_min']}-{r['warps_on_sm_max']})", flush=True)
+                del t
+    Path(out_path).parent.mkdir(parents=True, exist_ok=True)
+    tmp = out_path + ".tmp"
+    Path(tmp).write_text(json.dumps(res, indent=1))
+    os.replace(tmp, out_path)
+
+
 # ---------------------------------------------------------------------------------- simulator side
 # nvcc (sm_90) unrolls the chase loop 16 times, with 4-step remainder code (cuobjdump -sass of the kernel)
 UNROLL, REMAINDER_UNROLL = 16, 4
 
 
-def chase_program(width: int, path: str, iters: int = ITERS):
-    """The CUDA kernel in the simulator's ISA: the same per-lane chain and clock reads, and its loop
-    as nvcc compiles it for sm_90: 16 loads per back-edge branch, the rest 4 per branch; per load one
-    IMAD.WIDE for a 4-B entry, IMAD.SHL + IMAD.WIDE and two LOP3 for a 16-B one (here imad, or
+def _chase_passes(b, p, table, width: int, space: str, iters: int):
+    """The warm-up pass, a barrier, clock, the timed pass, a barrier, clock (returns t0, t1): each pass
+    as nvcc compiles the loop for sm_90, 16 loads per back-edge branch, the rest 4 per branch; per load
+    one IMAD.WIDE for a 4-B entry, IMAD.SHL + IMAD.WIDE and two LOP3 for a 16-B one (here imad, or
     shl + imad and xor(xor(v0, v1), xor(v2, v3)): two dependent levels either way)."""
-    from simt_sim.builder import KernelBuilder
-
     if iters % REMAINDER_UNROLL:
         raise ValueError(f"iters must be a multiple of {REMAINDER_UNROLL}, got {iters}")
-    b = KernelBuilder(f"chase{width}_{path}")
-    table, start, spans = b.param("table"), b.param("start"), b.param("spans")
-    space = "ro" if path == "l1" else "global"  # global loads are not cached in L1 for the l2 path (config)
-    gt = b.global_thread_id()
-    p = b.ld("global", b.imad(gt, 4, start))
 
     def one_load():
         with b.scope():
@@ -260,11 +377,78 @@ def chase_program(width: int, path: str, iters: int = ITERS):
                     one_load()
                 b.iadd(i, unroll, out=i)
     b.barrier()
-    t1 = b.s2r("clock")
+    return t0, b.s2r("clock")
+
+
+def chase_program(width: int, path: str, iters: int = ITERS):
+    """The CUDA kernel in the simulator's ISA: the same per-lane chain and clock reads, and its loop
+    as nvcc compiles it (_chase_passes)."""
+    from simt_sim.builder import KernelBuilder
+
+    b = KernelBuilder(f"chase{width}_{path}")
+    table, start, spans = b.param("table"), b.param("start"), b.param("spans")
+    space = "ro" if path == "l1" else "global"  # global loads are not cached in L1 for the l2 path (config)
+    gt = b.global_thread_id()
+    p = b.ld("global", b.imad(gt, 4, start))
+    t0, t1 = _chase_passes(b, p, table, width, space, iters)
     lane = b.s2r("laneid")
     with b.if_(b.isetp("eq", lane, 0)):
         b.st("global", b.imad(b.shr(gt, 5), 4, spans), b.isub(t1, t0))
     return b.build()
+
+
+def chase_sm_program(iters: int = SM_ITERS):
+    """chase_sm in the simulator's ISA: thread 0 takes the block's warp slots from its SM's counter
+    (atom.add, the old value through shared memory), each lane its group's chain, then the 16-B
+    read-only chase (_chase_passes); thread 0 stores the block's timed span and SM."""
+    from simt_sim.builder import KernelBuilder
+
+    b = KernelBuilder("chase_sm")
+    b.declare_params("table", "line_mask", "group_shift", "sm_offset", "chain_stride", "counters", "spans",
+                     "smids")
+    base_addr = b.mov(b.shared(4))
+    smid, tid = b.s2r("smid"), b.s2r("tid")
+    with b.if_(b.isetp("eq", tid, 0)):
+        old = b.atom("global", "add", b.imad(smid, 4, b.param("counters")), b.shr(b.s2r("ntid"), 5))
+        b.st("shared", base_addr, old)
+    b.barrier()
+    shift = b.param("group_shift")
+    k = b.shr(b.mov(32), shift)
+    chain = b.iadd(b.imul(b.iadd(b.ld("shared", base_addr), b.shr(tid, 5)), k), b.shr(b.and_(tid, 31), shift))
+    line = b.and_(b.iadd(b.imul(smid, b.param("sm_offset")), b.imul(chain, b.param("chain_stride"))),
+                  b.param("line_mask"))
+    p = b.shl(line, 3)
+    t0, t1 = _chase_passes(b, p, b.param("table"), 16, "ro", iters)
+    with b.if_(b.isetp("eq", tid, 0)):
+        block = b.s2r("ctaid")
+        b.st("global", b.imad(block, 4, b.param("spans")), b.isub(t1, t0))
+        b.st("global", b.imad(block, 4, b.param("smids")), smid)
+    return b.build()
+
+
+def simulate_sm_one(preset_name: str, table: str, lines: int, warps: int, iters: int = SM_ITERS,
+                    **overrides) -> dict:
+    """chase_sm on the whole simulated card (every SM, the full L2 and DRAM bandwidth), the table
+    L2-resident: median cycles per dependent load over the blocks."""
+    import gpu_timing_correlation as G
+    from simt_sim.config import preset
+    from simt_sim.device import Device
+
+    cfg = preset(preset_name).with_(**overrides)
+    dev = Device(cfg)
+    words = sm_table_words(table, warps, lines)
+    t = dev.upload(words)
+    G._warm_l2(dev, t, words.nbytes)
+    blocks, threads = sm_shape(warps, cfg.n_sm)
+    counters = dev.upload(np.zeros(cfg.n_sm, np.uint32))
+    spans, smids = dev.malloc(4 * blocks), dev.malloc(4 * blocks)
+    st = dev.launch(chase_sm_program(iters), blocks, threads,
+                    {"table": t, "counters": counters, "spans": spans, "smids": smids} | sm_args(table, lines))
+    cyc = dev.download(spans, blocks).astype(np.int64) / iters
+    per_sm = dev.download(counters, cfg.n_sm)
+    return {"cycles_per_load_median": float(np.median(cyc)), "cycles_per_load_min": float(cyc.min()),
+            "cycles_per_load_max": float(cyc.max()), "warps_on_sm_max": int(per_sm.max()),
+            "ro_hit_rate": st.hit_rate("ro"), "cycles": int(st.cycles)}
 
 
 def sim_config(preset_name: str, path: str, **overrides):
@@ -310,6 +494,41 @@ def simulate(measured_path: str, out_path: str, preset_name: str | None = None) 
     os.replace(tmp, out_path)
 
 
+def simulate_sm(measured_path: str, out_path: str, preset_name: str | None = None) -> None:
+    """Every measured chase_sm configuration on the whole simulated card (resumes from out_path)."""
+    measured = json.loads(Path(measured_path).read_text())
+    if preset_name is None:
+        preset_name = "H200" if "H200" in measured["device"] else "H100"
+    out = json.loads(Path(out_path).read_text()) if Path(out_path).exists() else \
+        {"preset": preset_name, "iters": measured["iters"], "n_sm": measured["n_sm"], "results": {}}
+    for k, m in measured["results"].items():
+        if k in out["results"]:
+            continue
+        r = out["results"][k] = simulate_sm_one(preset_name, m["table"], m["lines"], m["warps_per_sm"],
+                                                measured["iters"])
+        print(f"{k:14s} sim {r['cycles_per_load_median']:8.1f}  gpu {m['cycles_per_load_median']:8.1f}", flush=True)
+        tmp = out_path + ".tmp"
+        Path(tmp).write_text(json.dumps(out, indent=1))
+        os.replace(tmp, out_path)
+
+
+def table_sm(measured_path: str, simulated_path: str) -> str:
+    """GPU against simulated cycles per load of chase_sm, per table, lines per request and warps per SM."""
+    m = json.loads(Path(measured_path).read_text())
+    s = json.loads(Path(simulated_path).read_text())
+    rows = ["| table | lines | " + " | ".join(f"{w} warp{'s' if w > 1 else ''}/SM GPU | sim" for w in SM_WARPS)
+            + " |", "|---|---:|" + "---:|---:|" * len(SM_WARPS)]
+    for t in SM_TABLES:
+        for lines in SM_LINES:
+            cells = []
+            for w in SM_WARPS:
+                g, v = m["results"].get(sm_key(t, lines, w)), s["results"].get(sm_key(t, lines, w))
+                cells += [f"{g['cycles_per_load_median']:.1f}" if g else "-",
+                          f"{v['cycles_per_load_median']:.1f}" if v else "-"]
+            rows.append(f"| {t} | {lines} | " + " | ".join(cells) + " |")
+    return "\n".join(rows)
+
+
 def table(measured_path: str, simulated_path: str) -> str:
     m = json.loads(Path(measured_path).read_text())
     s = json.loads(Path(simulated_path).read_text())
@@ -334,6 +553,14 @@ def main(argv=None) -> int:
     sub = ap.add_subparsers(dest="cmd", required=True)
     p = sub.add_parser("measure")
     p.add_argument("out")
+    p = sub.add_parser("measure-sm")
+    p.add_argument("out")
+    for name in ("simulate-sm", "table-sm"):
+        p = sub.add_parser(name)
+        p.add_argument("measured")
+        p.add_argument("out" if name == "simulate-sm" else "simulated")
+        if name == "simulate-sm":
+            p.add_argument("--preset")
     p = sub.add_parser("simulate")
     p.add_argument("measured")
     p.add_argument("out")
@@ -344,6 +571,12 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     if a.cmd == "measure":
         measure(a.out)
+    elif a.cmd == "measure-sm":
+        measure_sm(a.out)
+    elif a.cmd == "simulate-sm":
+        simulate_sm(a.measured, a.out, a.preset)
+    elif a.cmd == "table-sm":
+        print(table_sm(a.measured, a.simulated))
     elif a.cmd == "simulate":
         simulate(a.measured, a.out, a.preset)
     else:

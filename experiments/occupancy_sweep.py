@@ -33,7 +33,8 @@ without the measured costs: occupancy_simulated_study_step.json (test_345-350),
 lone_warp_regions_study_step.json (test_351-354), port_schedule_whatif.json (test_355-359); the adopted
 model (the port's step order, depth_first's port_schedule, and the presets' costs; the defaults here now):
 occupancy_simulated.json (test_362; with the L2 latency of 378, before the footprint chase), and, with the
-port's triangle test and the L2 latency of 284, lone_warp_regions.json (test_353, test_360).
+port's triangle test and the L2 latency of 284 (`simulate ... --port-triangle-test`), lone_warp_regions.json
+(test_353, test_360) and occupancy_simulated_l2_284.json (test_365).
 """
 from __future__ import annotations
 
@@ -136,6 +137,7 @@ def simulate_one(args) -> tuple:
     # "port_schedule": depth_first's port_schedule=True, as the H100 correlation builds the programs;
     # "study": the study's step order (the what-ifs before it was adopted)
     step = args[4] if len(args) > 4 else "port_schedule"
+    port_triangle_test = bool(args[5]) if len(args) > 5 else False  # the port's ray-triangle test
     from simt_sim.config import preset
     from traversal_programs import depth_first as DF
     from traversal_programs.study import check_hits, prepare
@@ -147,7 +149,8 @@ def simulate_one(args) -> tuple:
     r = work.rays(0, int(gen))
     if digest(r.rays, r.reference.t, r.reference.tri) != meas["scenes"][scene][f"digest_rays{gen}"]:
         raise RuntimeError(f"{cfg_key}: rays differ from the device's")
-    orig = DF.build_kernel(kernel, two_operand_minmax=True, port_schedule=step == "port_schedule")
+    orig = DF.build_kernel(kernel, two_operand_minmax=True, port_schedule=step == "port_schedule",
+                           port_triangle_test=port_triangle_test)
     prog = _relabel_memory(orig)
     base = preset("H100").with_(**(knobs or {}))
     per_warp = -(-orig.n_regs * 32 // base.register_alloc_unit) * base.register_alloc_unit
@@ -161,6 +164,9 @@ def simulate_one(args) -> tuple:
     rec = sim_metrics([run.stats], [prog], [orig], r.n_rays)
     rec |= {"blocks_per_sm": k, "grid": run.grid, "n_sm": cfg.n_sm, "rays": int(r.n_rays), "validated": True,
             "sim_wall_s": time.time() - t0, "step": step, "knobs": knobs or {}}
+    if port_triangle_test:
+        rec["port_triangle_test"] = True
+    rec["config"] = {"l2_hit_latency": cfg.l2_hit_latency, "dram_latency": cfg.dram_latency}
     return f"{cfg_key}@{k}", rec
 
 
@@ -280,14 +286,16 @@ def write_port_docs(doc: str, whatif: str, simulated: str) -> None:
         json.loads(Path(whatif).read_text()), json.loads(Path(simulated).read_text())))
 
 
-def simulate(measured: str, out: str, jobs: int, only: list[str] | None = None) -> None:
+def simulate(measured: str, out: str, jobs: int, only: list[str] | None = None,
+             port_triangle_test: bool = False) -> None:
     """The sweep's configurations (those whose key contains one of `only`, if given) on the whole
     simulated card, into `out` (resumes: configurations already there are skipped)."""
     from concurrent.futures import ProcessPoolExecutor
 
     meas = json.loads(Path(measured).read_text())
     res = json.loads(Path(out).read_text()) if Path(out).exists() else {}
-    todo = [(c.split("@")[0], v["blocks_per_sm"], measured) for c, v in meas["configs"].items()
+    todo = [(c.split("@")[0], v["blocks_per_sm"], measured, None, "port_schedule", port_triangle_test)
+            for c, v in meas["configs"].items()
             if c not in res and (not only or any(o in c for o in only))]
     # the cheap ones (high occupancy) first
     todo.sort(key=lambda t: -t[1])
@@ -948,6 +956,22 @@ def adopted_table(meas: dict, after: dict, before: dict) -> str:
     return "\n".join(lines)
 
 
+OCC_CURRENT_BEGIN, OCC_CURRENT_END = "<!-- occupancy-current:begin -->", "<!-- occupancy-current:end -->"
+
+
+def sweep_table(meas: dict, columns: dict) -> str:
+    """The sweep's simulated Mrays/s and error against the H100 per configuration and k, one column pair
+    per simulated record set ({label: records})."""
+    comp = {label: {(r["config"], r["blocks_per_sm"]): r for r in compare(meas, sim)} for label, sim in columns.items()}
+    first = next(iter(comp.values()))
+    lines = ["| configuration | blocks per SM | GPU Mrays/s | " + " | ".join(f"{c} | error" for c in columns) + " |",
+             "|---|---:|---:|" + "---:|---:|" * len(columns)]
+    for (c, k), r in sorted(first.items()):
+        cells = [f"{comp[label][(c, k)]['sim']:.0f} | {comp[label][(c, k)]['error']:+.1%}" for label in columns]
+        lines.append(f"| {c} | {k} | {r['gpu']:.0f} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def report(measured: str, simulated: str) -> str:
     meas, sim = json.loads(Path(measured).read_text()), json.loads(Path(simulated).read_text())
     rows = compare(meas, sim)
@@ -980,7 +1004,9 @@ def main(argv=None) -> int:
         return p_
 
     cmd("measure", "data", "out", cubin=True)
-    cmd("simulate", "measured", "out", jobs=True).add_argument("--only", nargs="*")
+    p = cmd("simulate", "measured", "out", jobs=True)
+    p.add_argument("--only", nargs="*")
+    p.add_argument("--port-triangle-test", action="store_true", help="the port's ray-triangle test (the adopted model)")
     cmd("measure-single", "data", "out", cubin=True)
     cmd("measure-latency", "out", cubin=True)
     cmd("measure-loop", "out", cubin=True)
@@ -1024,7 +1050,7 @@ def main(argv=None) -> int:
         else:
             simulate_single(a.measured, a.out)
     elif a.cmd == "simulate":
-        simulate(a.measured, a.out, a.jobs, a.only)
+        simulate(a.measured, a.out, a.jobs, a.only, a.port_triangle_test)
     elif a.cmd == "port-schedule-whatif":
         port_schedule_whatif(a.measured, a.lone, a.out)
     elif a.cmd == "port-schedule-full":

@@ -528,3 +528,32 @@ def test_362_the_occupancy_sweep_on_the_adopted_model():
     text = (ROOT / "docs" / "hardware_correlation.md").read_text()
     assert OS.doc_block(text, OS.OCC_ADOPTED_BEGIN, OS.OCC_ADOPTED_END).strip() == \
         OS.adopted_table(meas, sim, before).strip()
+
+
+def test_365_the_occupancy_sweep_on_the_footprint_l2_and_the_port_triangle_test():
+    """occupancy_simulated_l2_284.json: the sweep on today's adopted model (the port's step order and
+    triangle test, L2 284). The error no longer depends on occupancy the way the L2 378 records made it
+    look: primary rays +7.9% to +17.2% (+9.7% or more at 1-16 blocks per SM; Conference +12.4% at 1 block per SM, where the events'
+    10 us launch latency is 1% of the 0.92 ms launch), Sibenik generation 3 +4.5% at 1 falling to -4.9%
+    at 16. So the remaining primary-ray error is present at 1-2 blocks per SM (2-4 warps per SM, latency
+    bound), not a full-occupancy cost. The 32-block records equal the whole-card comparison's persistent
+    ones (timing_simulated.json, the same model)."""
+    meas, sim = _load("occupancy_measured.json"), _load("occupancy_simulated_l2_284.json")
+    recs = {k: v for k, v in sim.items() if "blocks_per_sm" in v}
+    assert len(recs) == 18 and all(v["validated"] and v["port_triangle_test"] and v["knobs"] == {}
+                                   and v["config"] == {"l2_hit_latency": 284, "dram_latency": 500}
+                                   for v in recs.values())
+    err = {(r["config"], r["blocks_per_sm"]): r["error"] for r in OS.compare(meas, sim)}
+    ks = (1, 2, 4, 8, 16, 32)
+    primary = [err[(c, k)] for c in ("conference/1/persistent", "sibenik/1/persistent") for k in ks]
+    assert min(primary) == pytest.approx(0.079, abs=5e-4) and max(primary) == pytest.approx(0.172, abs=5e-4)
+    assert err[("conference/1/persistent", 1)] == pytest.approx(0.124, abs=5e-4)
+    gen3 = [err[("sibenik/3/persistent", k)] for k in ks]
+    assert gen3[0] == pytest.approx(0.045, abs=5e-4) and min(gen3) == pytest.approx(-0.049, abs=5e-4)
+    full = _load("timing_simulated.json")
+    for c in ("sibenik/1/persistent", "sibenik/3/persistent", "conference/1/persistent"):
+        assert sim[f"{c}@32"]["mrays_per_s"] == full[f"{c}@132"]["mrays_per_s"]
+    text = (ROOT / "docs" / "hardware_correlation.md").read_text()
+    assert OS.doc_block(text, OS.OCC_CURRENT_BEGIN, OS.OCC_CURRENT_END).strip() == OS.sweep_table(
+        meas, {"L2 378, study's triangle test": _load("occupancy_simulated.json"),
+               "L2 284, port's triangle test": sim}).strip()

@@ -72,6 +72,10 @@ PORT_SCHEDULE = True
 # reciprocal with its range check, branch and Newton step; batch tracing's intersection re-reads the triangle
 # pointer per triangle); the records before it was adopted say "port_triangle_test": false or nothing
 PORT_TRIANGLE_TEST = True
+# and the ray's 1/d as the ports' SASS computes it (build_kernel's port_ray_setup: three IEEE reciprocals one
+# after another, each behind a range check and a branch); not adopted yet: `simulate --port-ray-setup` makes
+# records that say "port_ray_setup": true
+PORT_RAY_SETUP = False
 # the committed measurement of batch tracing ran gpu_kernels.cu's earlier leaf collection, the while-while
 # loop batch.py had before its fix (append in the step that reaches a leaf); the port now has batch.py's
 # loop, but until it is measured again batch tracing is not re-simulated (set True with a new measurement)
@@ -995,20 +999,20 @@ def simulate_one(args) -> tuple:
     t0 = time.time()
     if kernel in BATCH:
         variant = {"batch": "plain", "batch_warp": "warp", "batch_25": "25", "batch_50": "50"}[kernel]
-        orig = BT.programs(variant, TWO_OPERAND_MINMAX, PORT_SCHEDULE, PORT_TRIANGLE_TEST)
+        orig = BT.programs(variant, TWO_OPERAND_MINMAX, PORT_SCHEDULE, PORT_TRIANGLE_TEST, PORT_RAY_SETUP)
         cuda_name = BATCH[kernel]
         bps = meas["blocks_per_sm"][cuda_name]
         prog_regs = max(p.n_regs for p in orig.values())
         cfg = scaled_preset(gpu_name, n_sm, bps, prog_regs)
         relabeled = {k: _relabel_memory(p) for k, p in orig.items()}
-        pkey = (variant, TWO_OPERAND_MINMAX, PORT_SCHEDULE, PORT_TRIANGLE_TEST)
+        pkey = (variant, TWO_OPERAND_MINMAX, PORT_SCHEDULE, PORT_TRIANGLE_TEST) + ((True,) if PORT_RAY_SETUP else ())
         BT.PROGRAMS[pkey] = relabeled
         try:
             dev = warm_device(cfg)
             addrs = DF.upload_scene(dev, work.bvh)
             run = BT.trace_batch(dev, work.bvh, rays, scene_addrs=addrs, collect=variant,
                                  two_operand_minmax=TWO_OPERAND_MINMAX, port_schedule=PORT_SCHEDULE,
-                                 port_triangle_test=PORT_TRIANGLE_TEST)
+                                 port_triangle_test=PORT_TRIANGLE_TEST, port_ray_setup=PORT_RAY_SETUP)
         finally:
             BT.PROGRAMS[pkey] = orig
         stats = [st for _, st in run.launches]
@@ -1019,7 +1023,7 @@ def simulate_one(args) -> tuple:
                                      for ph in ("collect", "compact", "intersect")}}
     else:
         orig = DF.build_kernel(kernel, two_operand_minmax=TWO_OPERAND_MINMAX, port_schedule=PORT_SCHEDULE,
-                               port_triangle_test=PORT_TRIANGLE_TEST)
+                               port_triangle_test=PORT_TRIANGLE_TEST, port_ray_setup=PORT_RAY_SETUP)
         prog = _relabel_memory(orig)
         bps = meas["blocks_per_sm"][kernel]
         cfg = scaled_preset(gpu_name, n_sm, bps, orig.n_regs)
@@ -1035,6 +1039,7 @@ def simulate_one(args) -> tuple:
     rec = sim_metrics(stats, progs, origs, len(idx) * full_sms / n_sm)
     rec |= {"gpu": gpu_name, "n_sm": n_sm, "full_sms": full_sms, "rays": int(len(idx)), "validated": True,
             "two_operand_minmax": TWO_OPERAND_MINMAX, "port_schedule": PORT_SCHEDULE, "port_triangle_test": PORT_TRIANGLE_TEST,
+            **({"port_ray_setup": True} if PORT_RAY_SETUP else {}),
             "config": {k: cfg.to_dict()[k] for k in ("alu_lanes_per_scheduler", "l2_bank_bytes_per_cycle",
                                                       "dram_bytes_per_cycle", "registers_per_sm", "mshrs_per_sm",
                                                       "const_latency", "taken_branch_latency",
@@ -1463,6 +1468,7 @@ def main(argv=None) -> int:
     p.add_argument("--sms", type=int, default=SIMULATED_SMS)
     p.add_argument("--jobs", type=int, default=2)
     p.add_argument("--only", nargs="*")
+    p.add_argument("--port-ray-setup", action="store_true", help="the ports' 1/d (PORT_RAY_SETUP; not adopted yet)")
     p = sub.add_parser("table")
     p.add_argument("measured")
     p.add_argument("ncu")
@@ -1489,6 +1495,8 @@ def main(argv=None) -> int:
     elif a.cmd == "ncu-parse":
         ncu_parse(a.csv, a.manifest, a.out)
     elif a.cmd == "simulate":
+        global PORT_RAY_SETUP
+        PORT_RAY_SETUP = PORT_RAY_SETUP or a.port_ray_setup  # the worker processes fork with it
         simulate(a.measured, a.out, a.sms, a.jobs, a.only)
     elif a.cmd == "adopt-depth-first":
         adopt_depth_first(a.measured, a.ncu, a.new_measured, a.new_ncu, a.note)

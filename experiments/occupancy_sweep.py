@@ -138,6 +138,7 @@ def simulate_one(args) -> tuple:
     # "study": the study's step order (the what-ifs before it was adopted)
     step = args[4] if len(args) > 4 else "port_schedule"
     port_triangle_test = bool(args[5]) if len(args) > 5 else False  # the port's ray-triangle test
+    port_ray_setup = bool(args[6]) if len(args) > 6 else False  # the port's 1/d
     from simt_sim.config import preset
     from traversal_programs import depth_first as DF
     from traversal_programs.study import check_hits, prepare
@@ -150,7 +151,7 @@ def simulate_one(args) -> tuple:
     if digest(r.rays, r.reference.t, r.reference.tri) != meas["scenes"][scene][f"digest_rays{gen}"]:
         raise RuntimeError(f"{cfg_key}: rays differ from the device's")
     orig = DF.build_kernel(kernel, two_operand_minmax=True, port_schedule=step == "port_schedule",
-                           port_triangle_test=port_triangle_test)
+                           port_triangle_test=port_triangle_test, port_ray_setup=port_ray_setup)
     prog = _relabel_memory(orig)
     base = preset("H100").with_(**(knobs or {}))
     per_warp = -(-orig.n_regs * 32 // base.register_alloc_unit) * base.register_alloc_unit
@@ -166,6 +167,8 @@ def simulate_one(args) -> tuple:
             "sim_wall_s": time.time() - t0, "step": step, "knobs": knobs or {}}
     if port_triangle_test:
         rec["port_triangle_test"] = True
+    if port_ray_setup:
+        rec["port_ray_setup"] = True
     rec["config"] = {"l2_hit_latency": cfg.l2_hit_latency, "dram_latency": cfg.dram_latency}
     return f"{cfg_key}@{k}", rec
 
@@ -287,14 +290,14 @@ def write_port_docs(doc: str, whatif: str, simulated: str) -> None:
 
 
 def simulate(measured: str, out: str, jobs: int, only: list[str] | None = None,
-             port_triangle_test: bool = False) -> None:
+             port_triangle_test: bool = False, port_ray_setup: bool = False) -> None:
     """The sweep's configurations (those whose key contains one of `only`, if given) on the whole
     simulated card, into `out` (resumes: configurations already there are skipped)."""
     from concurrent.futures import ProcessPoolExecutor
 
     meas = json.loads(Path(measured).read_text())
     res = json.loads(Path(out).read_text()) if Path(out).exists() else {}
-    todo = [(c.split("@")[0], v["blocks_per_sm"], measured, None, "port_schedule", port_triangle_test)
+    todo = [(c.split("@")[0], v["blocks_per_sm"], measured, None, "port_schedule", port_triangle_test, port_ray_setup)
             for c, v in meas["configs"].items()
             if c not in res and (not only or any(o in c for o in only))]
     # the cheap ones (high occupancy) first
@@ -635,11 +638,12 @@ def port_schedule_whatif(measured: str, lone: str, out: str) -> dict:
     return res
 
 
-def _lone_warp_launch(c: str, m: dict, cfg, port_schedule: bool = True, port_triangle_test: bool = False):
+def _lone_warp_launch(c: str, m: dict, cfg, port_schedule: bool = True, port_triangle_test: bool = False,
+                      port_ray_setup: bool = False):
     """One measured lone-warp launch `c` (record m: grid, block, rays) on a simulated config; returns
     (KernelStats, hit check). The program is depth_first's in the two-operand form and, with
     port_schedule, the port's step order (what-ifs may patch its builder's inner step); with
-    port_triangle_test, the port's ray-triangle test."""
+    port_triangle_test, the port's ray-triangle test; with port_ray_setup, the port's 1/d."""
     from traversal_programs import depth_first as DF
     from traversal_programs.study import prepare
 
@@ -648,7 +652,7 @@ def _lone_warp_launch(c: str, m: dict, cfg, port_schedule: bool = True, port_tri
     gr = work.rays(0, int(gen))
     n = m["rays"]
     prog = DF.build_kernel(kernel, two_operand_minmax=True, port_schedule=port_schedule,
-                           port_triangle_test=port_triangle_test)
+                           port_triangle_test=port_triangle_test, port_ray_setup=port_ray_setup)
     dev = warm_device(cfg)
     addrs = DF.upload_scene(dev, work.bvh)
     args = dict(addrs, rays=dev.upload(gr.rays[:n]), results=dev.malloc(8 * n), n_rays=n,
@@ -857,7 +861,8 @@ def sim_region_cycles(st, prog) -> dict:
             "traversal_loop": loop}
 
 
-def lone_warp_regions(measured: str, tgz: str, out: str, port_triangle_test: bool = False) -> dict:
+def lone_warp_regions(measured: str, tgz: str, out: str, port_triangle_test: bool = False,
+                      port_ray_setup: bool = False) -> dict:
     """Where one warp's time goes, by program region, on the GPU (ncu's per-instruction warp-state
     samples of experiments/gpu_single_warp_profile.sh, in `tgz`, scaled to the profiled launch's warp
     cycles) and in the simulator (per-instruction warp cycles of the same launch): cycles per region,
@@ -873,7 +878,10 @@ def lone_warp_regions(measured: str, tgz: str, out: str, port_triangle_test: boo
     res = {"source": Path(tgz).name, "port_schedule": True, "configs": {}}
     if port_triangle_test:
         res["port_triangle_test"] = True
-    prog = DF.build_kernel(KERNEL, two_operand_minmax=True, port_schedule=True, port_triangle_test=port_triangle_test)
+    if port_ray_setup:
+        res["port_ray_setup"] = True
+    prog = DF.build_kernel(KERNEL, two_operand_minmax=True, port_schedule=True, port_triangle_test=port_triangle_test,
+                           port_ray_setup=port_ray_setup)
     with tempfile.TemporaryDirectory() as tmp:
         with tarfile.open(tgz) as tf:
             tf.extractall(tmp, filter="data")
@@ -883,7 +891,7 @@ def lone_warp_regions(measured: str, tgz: str, out: str, port_triangle_test: boo
             gpu = gpu_region_cycles(sass_source_rows(csv_path), raw_metric(csv_path.with_name(f"raw_{scene}_{gen}.csv"),
                                                                            "smsp__warps_active.sum"))
             st, chk = _lone_warp_launch(c, meas["single"][c], preset("H100").with_(n_sm=1),
-                                        port_triangle_test=port_triangle_test)
+                                        port_triangle_test=port_triangle_test, port_ray_setup=port_ray_setup)
             sim = sim_region_cycles(st, prog)
             if sim["steps"] != gpu["steps"]:
                 raise RuntimeError(f"{c}: {sim['steps']} simulated inner steps against the GPU's {gpu['steps']}")
@@ -1007,6 +1015,7 @@ def main(argv=None) -> int:
     p = cmd("simulate", "measured", "out", jobs=True)
     p.add_argument("--only", nargs="*")
     p.add_argument("--port-triangle-test", action="store_true", help="the port's ray-triangle test (the adopted model)")
+    p.add_argument("--port-ray-setup", action="store_true", help="the port's 1/d (depth_first's port_ray_setup)")
     cmd("measure-single", "data", "out", cubin=True)
     cmd("measure-latency", "out", cubin=True)
     cmd("measure-loop", "out", cubin=True)
@@ -1016,8 +1025,9 @@ def main(argv=None) -> int:
     cmd("parse-single-profile", "folder", "measured")
     cmd("simulate-single", "measured", "out").add_argument(
         "--branch-latency", type=int, nargs="*", help="what-if values of the preset's branch_latency")
-    cmd("lone-warp-regions", "measured", "tgz", "out").add_argument(
-        "--port-triangle-test", action="store_true", help="the port's ray-triangle test (a what-if)")
+    p = cmd("lone-warp-regions", "measured", "tgz", "out")
+    p.add_argument("--port-triangle-test", action="store_true", help="the port's ray-triangle test")
+    p.add_argument("--port-ray-setup", action="store_true", help="the port's 1/d")
     cmd("port-schedule-whatif", "measured", "lone", "out")
     cmd("port-schedule-full", "measured", "out", jobs=True)
     p = cmd("port-schedule-correlation", "timing_measured", "timing_ncu", "out", jobs=True)
@@ -1050,7 +1060,7 @@ def main(argv=None) -> int:
         else:
             simulate_single(a.measured, a.out)
     elif a.cmd == "simulate":
-        simulate(a.measured, a.out, a.jobs, a.only, a.port_triangle_test)
+        simulate(a.measured, a.out, a.jobs, a.only, a.port_triangle_test, a.port_ray_setup)
     elif a.cmd == "port-schedule-whatif":
         port_schedule_whatif(a.measured, a.lone, a.out)
     elif a.cmd == "port-schedule-full":
@@ -1060,7 +1070,7 @@ def main(argv=None) -> int:
     elif a.cmd == "port-schedule-docs":
         write_port_docs(a.doc, a.whatif, a.simulated)
     elif a.cmd == "lone-warp-regions":
-        print(region_table(lone_warp_regions(a.measured, a.tgz, a.out, a.port_triangle_test)))
+        print(region_table(lone_warp_regions(a.measured, a.tgz, a.out, a.port_triangle_test, a.port_ray_setup)))
     else:
         print(report(a.measured, a.simulated))
     return 0

@@ -427,3 +427,47 @@ def test_619_port_triangle_test_is_the_same_traversal(kernel):
         assert np.array_equal(study["tri"], port["tri"]) and np.array_equal(study["t"], port["t"])
         if kernel != "persistent":
             assert study["tests"] == port["tests"] > 0 and study["warp_tests"] == port["warp_tests"]
+
+
+@pytest.mark.parametrize("kernel", ["while_while", "persistent", "batch"])
+def test_631_port_ray_setup_is_the_same_traversal(kernel):
+    """build_kernel(port_ray_setup=True) / batch.programs(..., port_ray_setup=True): the ray's 1/d as the
+    port's SASS computes it, three _port_reciprocal one after another (each a range check, a branch over
+    the slow path, MUFU.RCP and the Newton step). The same values, so the same hits bit for bit and the
+    same traversal steps lane for lane (while-while's and batch's rays sit in fixed warps). Statically the
+    fetch region grows by 1 + 3 x 8 = 25 instructions (the -1.0; per component iadd, and, usetp, bra,
+    the slow path's frcp, ffma, fneg, ffma; the fast frcp replaces the old one): while-while 45 -> 70,
+    batch collection 64 -> 89; the persistent kernel fetches under a guard, which costs a pnot and two
+    pand more per component: 67 -> 67 + 1 + 3 x 11 = 101."""
+    from traversal_programs import batch as BT
+
+    def fetch_insts(p):
+        return sum(p.regions[i.region] == "fetch" for i in p.instructions())
+    if kernel == "batch":
+        progs = [BT.programs("plain", True, True, True, rs)["collect"] for rs in (False, True)]
+        assert [fetch_insts(p) for p in progs] == [64, 89]
+    else:
+        progs = [DF.build_kernel(kernel, True, True, True, port_ray_setup=rs) for rs in (False, True)]
+        assert [fetch_insts(p) for p in progs] == ([45, 70] if kernel == "while_while" else [67, 101])
+    with pytest.raises(ValueError, match="two_operand_minmax"):
+        DF.build_kernel("while_while", port_ray_setup=True)
+    work = _work("default")
+    for g in (1, 3):
+        gen = work.rays(0, g)
+        runs = []
+        for rs, prog in zip((False, True), progs):
+            if kernel == "batch":
+                run = BT.trace_batch(Device(SMALL), work.bvh, gen.rays, two_operand_minmax=True, port_schedule=True,
+                                     port_triangle_test=True, port_ray_setup=rs)
+                stats = run.phase_stats("collect")
+            else:
+                run = DF.trace(Device(SMALL), kernel, work.bvh, gen.rays, program=prog)
+                stats = [run.stats]
+            check_hits(run, gen, f"{kernel} port_ray_setup={rs}")
+            step = _first_pc(prog, "ld.ro.v4", "traversal", imm=0)
+            runs.append(dict(tri=run.tri, t=run.t.view(np.uint32),
+                             steps=sum(int(s.per_pc["thread_insts"][step]) for s in stats)))
+        plain, port = runs
+        assert np.array_equal(plain["tri"], port["tri"]) and np.array_equal(plain["t"], port["t"])
+        if kernel != "persistent":
+            assert plain["steps"] == port["steps"] > 0

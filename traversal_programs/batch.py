@@ -70,19 +70,22 @@ PORT_LOAD_SCHEDULE = {"plain": "second_child_together", "warp": "second_child_xy
                       "25": "second_child_first", "50": "second_child_first"}
 
 
-def _collect_ray(b: KernelBuilder, two_operand_minmax: bool, schedule: str | None):
-    return DF._Ray(b, 0, triangles=False, two_operand_minmax=two_operand_minmax, load_schedule=schedule)
+def _collect_ray(b: KernelBuilder, two_operand_minmax: bool, schedule: str | None, port_ray_setup: bool = False):
+    r = DF._Ray(b, 0, triangles=False, two_operand_minmax=two_operand_minmax, load_schedule=schedule)
+    r.port_ray_setup = port_ray_setup  # 1/d as the port's SASS computes it (depth_first.derive_ray_registers)
+    return r
 
 
-def build_collect(two_operand_minmax: bool = False, port_schedule: bool = False) -> Program:
+def build_collect(two_operand_minmax: bool = False, port_schedule: bool = False, port_ray_setup: bool = False) -> Program:
     """Leaf collection, one thread per active ray; port_schedule: the inner step in the CUDA port's
-    order (depth_first._port_inner_step with PORT_LOAD_SCHEDULE["plain"]; needs two_operand_minmax)."""
+    order (depth_first._port_inner_step with PORT_LOAD_SCHEDULE["plain"]; needs two_operand_minmax);
+    port_ray_setup: the ray's 1/d as the port computes it."""
     b = KernelBuilder("batch_collect")
     b.declare_params("rays", "nodes", "state", "stacks", "n_rays", "active", "n_active", "cand", "slice",
                      "limit", "cand_count")
     with b.region("fetch"):
         nodes = b.param("nodes")
-        r = _collect_ray(b, two_operand_minmax, PORT_LOAD_SCHEDULE["plain"] if port_schedule else None)
+        r = _collect_ray(b, two_operand_minmax, PORT_LOAD_SCHEDULE["plain"] if port_schedule else None, port_ray_setup)
         cand = b.reg()
         r.stack_column = b.reg()
         with b.scope():  # the slot index and state address are recomputed at the end (registers)
@@ -146,7 +149,7 @@ def _store_collect_state(b: KernelBuilder, r, slot, count, guard=None):
 
 
 def build_collect_persistent(fetch_threshold: int, two_operand_minmax: bool = False,
-                             port_schedule: bool = False) -> Program:
+                             port_schedule: bool = False, port_ray_setup: bool = False) -> Program:
     """Leaf collection in persistent warps that take active-list slots from a global counter:
     fetch_threshold 0 refills a warp when its last lane finishes ("per warp"), k > 0 refills as
     soon as fewer than k lanes are still collecting (dynamic fetch, as in the study).
@@ -157,7 +160,8 @@ def build_collect_persistent(fetch_threshold: int, two_operand_minmax: bool = Fa
                      "limit", "cand_count", "counters")
     with b.region("fetch"):
         nodes = b.param("nodes")
-        r = _collect_ray(b, two_operand_minmax, PORT_LOAD_SCHEDULE[variant] if port_schedule else None)
+        r = _collect_ray(b, two_operand_minmax, PORT_LOAD_SCHEDULE[variant] if port_schedule else None,
+                         port_ray_setup)
         cand = b.reg()
         r.stack_column = b.reg()
         r.stack_space = "global"
@@ -283,21 +287,22 @@ COLLECT_VARIANTS = {"plain": None, "warp": 0, "25": 8, "50": 16}
 
 
 def programs(collect: str = "plain", two_operand_minmax: bool = False, port_schedule: bool = False,
-             port_triangle_test: bool = False) -> dict:
+             port_triangle_test: bool = False, port_ray_setup: bool = False) -> dict:
     """The three programs of a leaf-collection variant, built once (PROGRAMS, keyed by (variant,
     two_operand_minmax, port_schedule, port_triangle_test): the min/max form, the port's step order and
-    its triangle test of depth_first.build_kernel; the port's forms need the two-operand form)."""
+    its triangle test of depth_first.build_kernel; the port's forms need the two-operand form;
+    port_ray_setup: the collection's 1/d as the port computes it; the key has it only when set)."""
     if collect not in COLLECT_VARIANTS:
         raise ValueError(f"unknown leaf-collection variant {collect!r}; choose one of {list(COLLECT_VARIANTS)}")
-    if (port_schedule or port_triangle_test) and not two_operand_minmax:
+    if (port_schedule or port_triangle_test or port_ray_setup) and not two_operand_minmax:
         raise ValueError("the port's step order and triangle test (port_schedule, port_triangle_test) need "
                          "two_operand_minmax")
-    k = (collect, two_operand_minmax, port_schedule, port_triangle_test)
+    k = (collect, two_operand_minmax, port_schedule, port_triangle_test) + ((True,) if port_ray_setup else ())
     if k not in PROGRAMS:
         th = COLLECT_VARIANTS[collect]
         plain = PROGRAMS.get(("plain", False, False, False), {})  # compaction and intersection have no slab test
-        PROGRAMS[k] = dict(collect=build_collect(two_operand_minmax, port_schedule) if th is None
-                           else build_collect_persistent(th, two_operand_minmax, port_schedule),
+        PROGRAMS[k] = dict(collect=build_collect(two_operand_minmax, port_schedule, port_ray_setup) if th is None
+                           else build_collect_persistent(th, two_operand_minmax, port_schedule, port_ray_setup),
                            compact=plain.get("compact") or build_compact(),
                            intersect=build_intersect(True) if port_triangle_test else
                            plain.get("intersect") or build_intersect())
@@ -307,16 +312,17 @@ def programs(collect: str = "plain", two_operand_minmax: bool = False, port_sche
 def trace_batch(dev, bvh, rays: np.ndarray, block: int = 64, buffer_per_ray: int = 8, first_limit: int = 2,
                 max_passes: int = 10_000, scene_addrs=None, collect: str = "plain",
                 two_operand_minmax: bool = False, port_schedule: bool = False,
-                port_triangle_test: bool = False) -> BatchRun:
+                port_triangle_test: bool = False, port_ray_setup: bool = False) -> BatchRun:
     """Run batch tracing on Device `dev`; returns hits and the statistics of every launch.
     collect: "plain", "warp" (persistent leaf collection refilled per warp), "25"/"50" (dynamic
     fetch below 25% / 50% active lanes). two_operand_minmax: leaf collection's slab test as nvcc
     compiles it for Volta and later (depth_first.build_kernel); port_schedule: its inner step in the
     CUDA port's order (PORT_LOAD_SCHEDULE; needs two_operand_minmax), port_triangle_test: the
-    intersection kernel's triangle test in the port's (build_intersect). Rays are checked by
+    intersection kernel's triangle test in the port's (build_intersect), port_ray_setup: leaf
+    collection's 1/d in the port's form (depth_first.derive_ray_registers). Rays are checked by
     `rays.validate_rays` (the reference's check and message)."""
     rays = validate_rays(rays)
-    progs = programs(collect, two_operand_minmax, port_schedule, port_triangle_test)
+    progs = programs(collect, two_operand_minmax, port_schedule, port_triangle_test, port_ray_setup)
     persistent = COLLECT_VARIANTS[collect] is not None
     n = len(rays)
     if n == 0:

@@ -105,6 +105,7 @@ class _Ray:
         self.stack_stride = None
         self.stride_reloaded = False  # inside the port's step: the global stack's stride re-read per use
         self.triangle_test = "study"  # or the port's (TRIANGLE_TESTS, _intersect_leaf)
+        self.port_ray_setup = False  # 1/d as the port's SASS computes it (derive_ray_registers)
 
 
 def _setup_ray(b: KernelBuilder, r: _Ray, ray_index: Reg, stack_base: int, guard=None):
@@ -126,18 +127,29 @@ def _setup_ray(b: KernelBuilder, r: _Ray, ray_index: Reg, stack_base: int, guard
 def derive_ray_registers(b: KernelBuilder, r: _Ray, guard=None):
     """From the loaded origin and direction: -o (triangle test) and 1/d, -o/d (box test), for
     the registers `r` has (guarded)."""
-    for k in range(3):
-        with b.scope():
-            dk = r.d[k]
-            if r.no is not None:
-                b.fneg(r.o[k], out=r.no[k], guard=guard)
-            if r.idir is not None:
-                # idir = 1 / (|d| > 2^-80 ? d : copysign(2^-80, d))
-                big = b.fsetp("gt", b.fabs(dk), 2.0 ** -80)
-                tiny = b.or_(b.and_(dk, TERMINATOR), OOEPS_BITS)
+    with b.scope():
+        # the port's reciprocal needs -1.0 in a register (its FFMA has it as an immediate)
+        minus_one = b.mov(-1.0) if r.port_ray_setup and r.idir is not None else None
+        for k in range(3):
+            _derive_component(b, r, k, minus_one, guard)
+
+
+def _derive_component(b: KernelBuilder, r: _Ray, k: int, minus_one, guard):
+    """-o, 1/d and -o/d of component k (derive_ray_registers)."""
+    with b.scope():
+        dk = r.d[k]
+        if r.no is not None:
+            b.fneg(r.o[k], out=r.no[k], guard=guard)
+        if r.idir is not None:
+            # idir = 1 / (|d| > 2^-80 ? d : copysign(2^-80, d))
+            big = b.fsetp("gt", b.fabs(dk), 2.0 ** -80)
+            tiny = b.or_(b.and_(dk, TERMINATOR), OOEPS_BITS)
+            if r.port_ray_setup:  # the port's IEEE reciprocal: a range check and branch per component
+                _port_reciprocal(b, b.sel(big, dk, tiny), r.idir[k], minus_one, guard=guard)
+            else:
                 b.frcp(b.sel(big, dk, tiny), out=r.idir[k], guard=guard)
-                if r.nood is not None:
-                    b.fneg(b.fmul(r.o[k], r.idir[k]), out=r.nood[k], guard=guard)
+            if r.nood is not None:
+                b.fneg(b.fmul(r.o[k], r.idir[k]), out=r.nood[k], guard=guard)
 
 
 def _stack_addr(b: KernelBuilder, r: _Ray) -> Reg:
@@ -320,17 +332,22 @@ RCP_RANGE_BIAS, RCP_EXPONENT_MASK, RCP_RANGE_LIMIT = 0x1800000, 0x7F800000, 0x1F
 TRIANGLE_TESTS = ("study", "port", "port_reloaded")  # _Ray.triangle_test
 
 
-def _port_reciprocal(b: KernelBuilder, x: Reg, out: Reg, minus_one: Reg):
+def _port_reciprocal(b: KernelBuilder, x: Reg, out: Reg, minus_one: Reg, guard: Pred | None = None):
     """out = 1 / x, as the port's SASS computes it: VIADD / LOP3 / ISETP check that x's exponent is
     in the range where the fast path is exact, a branch over the slow path (a CALL in the port; taken
     by every lane with an ordinary x), then MUFU.RCP and the Newton step FFMA, FADD.FTZ, FFMA. The
     engine's frcp already returns the correctly rounded reciprocal, which is what the port's Newton
     step yields, so the step's three instructions keep its dependencies and costs and leave the value
     as it is (the last one adds 0 x the residual). minus_one: a register holding -1.0 (the port's
-    FFMA has it as an immediate, the engine's ffma only its b operand)."""
+    FFMA has it as an immediate, the engine's ffma only its b operand). guard: only the lanes where it
+    holds compute (a pand each for the fast and the slow path; the port branches around the code)."""
     with b.scope():
         in_range = b.usetp("gt", b.and_(b.iadd(x, RCP_RANGE_BIAS), RCP_EXPONENT_MASK), RCP_RANGE_LIMIT)
-        with b.if_(~in_range):  # the slow path (tiny, huge, zero or non-finite x)
+        slow = ~in_range
+        if guard is not None:
+            slow = b.pand(slow, guard)
+            in_range = b.pand(in_range, guard)
+        with b.if_(slow):  # the slow path (tiny, huge, zero or non-finite x)
             b.frcp(x, out=out)
         b.frcp(x, out=out, guard=in_range)
         residual = b.ffma(x, out, minus_one, guard=in_range)  # x * r - 1
@@ -497,20 +514,22 @@ def _traverse(b: KernelBuilder, r: _Ray, nodes: Reg, tris: Reg, spec: KernelSpec
 
 
 def build_kernel(spec: KernelSpec | str, two_operand_minmax: bool = False, port_schedule: bool = False,
-                 port_triangle_test: bool = False) -> Program:
+                 port_triangle_test: bool = False, port_ray_setup: bool = False) -> Program:
     """The kernel's program. two_operand_minmax: the slab test without 3-operand min/max, as
     nvcc compiles it for Volta and later; port_schedule (needs two_operand_minmax): the inner step
     in the order nvcc schedules the CUDA port for sm_90 (_port_inner_step, with the kernel's
     PORT_LOAD_SCHEDULE). Both are how the H100 correlation builds the programs; the default is the
     study's Fermi / Kepler form. port_triangle_test (needs two_operand_minmax): the ray-triangle
-    test as the port's SASS runs it (_intersect_leaf, _port_reciprocal), the same arithmetic."""
+    test as the port's SASS runs it (_intersect_leaf, _port_reciprocal), the same arithmetic.
+    port_ray_setup (needs two_operand_minmax): the ray's 1/d as the port's SASS computes it, three
+    _port_reciprocal one after another (derive_ray_registers), the same values."""
     if isinstance(spec, str):
         if spec not in KERNELS:
             raise ValueError(f"unknown kernel {spec!r}; choose one of {sorted(KERNELS)}")
         spec = KERNELS[spec]
-    if (port_schedule or port_triangle_test) and not two_operand_minmax:
-        raise ValueError("port_schedule / port_triangle_test are the sm_90 port's order: they need "
-                         "two_operand_minmax=True")
+    if (port_schedule or port_triangle_test or port_ray_setup) and not two_operand_minmax:
+        raise ValueError("port_schedule / port_triangle_test / port_ray_setup are the sm_90 port's order: they "
+                         "need two_operand_minmax=True")
     schedule = PORT_LOAD_SCHEDULE.get(spec.name, "together") if port_schedule else None
     b = KernelBuilder(spec.name)
     with b.region("fetch"):
@@ -519,6 +538,7 @@ def build_kernel(spec: KernelSpec | str, two_operand_minmax: bool = False, port_
     stack_base = b.local(STACK_WORDS)
     r = _Ray(b, spec.postpone, two_operand_minmax=two_operand_minmax, load_schedule=schedule)
     r.triangle_test = "port" if port_triangle_test else "study"
+    r.port_ray_setup = port_ray_setup
     if not spec.persistent:
         with b.region("fetch"):
             ray_index = b.global_thread_id()

@@ -639,7 +639,7 @@ def port_schedule_whatif(measured: str, lone: str, out: str) -> dict:
 
 
 def _lone_warp_launch(c: str, m: dict, cfg, port_schedule: bool = True, port_triangle_test: bool = False,
-                      port_ray_setup: bool = False):
+                      port_ray_setup: bool = False, port_tris_reload: bool = False):
     """One measured lone-warp launch `c` (record m: grid, block, rays) on a simulated config; returns
     (KernelStats, hit check). The program is depth_first's in the two-operand form and, with
     port_schedule, the port's step order (what-ifs may patch its builder's inner step); with
@@ -652,7 +652,8 @@ def _lone_warp_launch(c: str, m: dict, cfg, port_schedule: bool = True, port_tri
     gr = work.rays(0, int(gen))
     n = m["rays"]
     prog = DF.build_kernel(kernel, two_operand_minmax=True, port_schedule=port_schedule,
-                           port_triangle_test=port_triangle_test, port_ray_setup=port_ray_setup)
+                           port_triangle_test=port_triangle_test, port_ray_setup=port_ray_setup,
+                           port_tris_reload=port_tris_reload)
     dev = warm_device(cfg)
     addrs = DF.upload_scene(dev, work.bvh)
     args = dict(addrs, rays=dev.upload(gr.rays[:n]), results=dev.malloc(8 * n), n_rays=n,
@@ -862,7 +863,7 @@ def sim_region_cycles(st, prog) -> dict:
 
 
 def lone_warp_regions(measured: str, tgz: str, out: str, port_triangle_test: bool = False,
-                      port_ray_setup: bool = False) -> dict:
+                      port_ray_setup: bool = False, port_tris_reload: bool = False) -> dict:
     """Where one warp's time goes, by program region, on the GPU (ncu's per-instruction warp-state
     samples of experiments/gpu_single_warp_profile.sh, in `tgz`, scaled to the profiled launch's warp
     cycles) and in the simulator (per-instruction warp cycles of the same launch): cycles per region,
@@ -880,8 +881,10 @@ def lone_warp_regions(measured: str, tgz: str, out: str, port_triangle_test: boo
         res["port_triangle_test"] = True
     if port_ray_setup:
         res["port_ray_setup"] = True
+    if port_tris_reload:
+        res["port_tris_reload"] = True
     prog = DF.build_kernel(KERNEL, two_operand_minmax=True, port_schedule=True, port_triangle_test=port_triangle_test,
-                           port_ray_setup=port_ray_setup)
+                           port_ray_setup=port_ray_setup, port_tris_reload=port_tris_reload)
     with tempfile.TemporaryDirectory() as tmp:
         with tarfile.open(tgz) as tf:
             tf.extractall(tmp, filter="data")
@@ -891,7 +894,8 @@ def lone_warp_regions(measured: str, tgz: str, out: str, port_triangle_test: boo
             gpu = gpu_region_cycles(sass_source_rows(csv_path), raw_metric(csv_path.with_name(f"raw_{scene}_{gen}.csv"),
                                                                            "smsp__warps_active.sum"))
             st, chk = _lone_warp_launch(c, meas["single"][c], preset("H100").with_(n_sm=1),
-                                        port_triangle_test=port_triangle_test, port_ray_setup=port_ray_setup)
+                                        port_triangle_test=port_triangle_test, port_ray_setup=port_ray_setup,
+                                        port_tris_reload=port_tris_reload)
             sim = sim_region_cycles(st, prog)
             if sim["steps"] != gpu["steps"]:
                 raise RuntimeError(f"{c}: {sim['steps']} simulated inner steps against the GPU's {gpu['steps']}")
@@ -1028,6 +1032,7 @@ def main(argv=None) -> int:
     p = cmd("lone-warp-regions", "measured", "tgz", "out")
     p.add_argument("--port-triangle-test", action="store_true", help="the port's ray-triangle test")
     p.add_argument("--port-ray-setup", action="store_true", help="the port's 1/d")
+    p.add_argument("--port-tris-reload", action="store_true", help="the port's per-triangle pointer re-read")
     cmd("port-schedule-whatif", "measured", "lone", "out")
     cmd("port-schedule-full", "measured", "out", jobs=True)
     p = cmd("port-schedule-correlation", "timing_measured", "timing_ncu", "out", jobs=True)
@@ -1070,7 +1075,8 @@ def main(argv=None) -> int:
     elif a.cmd == "port-schedule-docs":
         write_port_docs(a.doc, a.whatif, a.simulated)
     elif a.cmd == "lone-warp-regions":
-        print(region_table(lone_warp_regions(a.measured, a.tgz, a.out, a.port_triangle_test, a.port_ray_setup)))
+        print(region_table(lone_warp_regions(a.measured, a.tgz, a.out, a.port_triangle_test, a.port_ray_setup,
+                                             a.port_tris_reload)))
     else:
         print(report(a.measured, a.simulated))
     return 0

@@ -557,3 +557,32 @@ def test_365_the_occupancy_sweep_on_the_footprint_l2_and_the_port_triangle_test(
     assert OS.doc_block(text, OS.OCC_CURRENT_BEGIN, OS.OCC_CURRENT_END).strip() == OS.sweep_table(
         meas, {"L2 378, study's triangle test": _load("occupancy_simulated.json"),
                "L2 284, port's triangle test": sim}).strip()
+
+
+def test_366_the_ports_ray_setup_and_triangle_pointer_reload_on_the_lone_warps():
+    """lone_warp_regions_ray_setup.json: the lone warps with the two further program options read from
+    the cubin (not adopted for the whole card yet): the port's ray setup (three IEEE reciprocals one
+    after another) and its per-triangle re-read of the triangle pointer. GPU over simulated cycles: fetch
+    / other 1.37-1.44 -> 1.17-1.28 (instructions 1.41-1.49 -> 1.04-1.05), intersection 1.12-1.35 ->
+    1.08-1.24 (instructions 1.10-1.12 -> 1.07-1.08); the traversal step is unchanged (GPU 303.1 / 305.4 /
+    609.7 against 298.1 / 296.4 / 600.1). Whole launch: 1.035-1.083 (1.04-1.13 before)."""
+    lone = json.loads((RESULTS / "lone_warp_regions_ray_setup.json").read_text())
+    before = json.loads((RESULTS / "lone_warp_regions.json").read_text())
+    assert lone["port_triangle_test"] and lone["port_ray_setup"] and lone["port_tris_reload"]
+    assert all(v["validated"] and v["sim"]["steps"] == v["gpu"]["steps"] for v in lone["configs"].values())
+
+    def ratio(res, region, what="cycles"):
+        return {c: v["gpu"]["regions"][region][what] / v["sim"]["regions"][region][what]
+                for c, v in res["configs"].items()}
+    fetch, inter = ratio(lone, "fetch / other"), ratio(lone, "intersection")
+    assert min(fetch.values()) == pytest.approx(1.17, abs=0.005) and max(fetch.values()) == pytest.approx(1.28, abs=0.005)
+    assert min(inter.values()) == pytest.approx(1.08, abs=0.005) and max(inter.values()) == pytest.approx(1.24, abs=0.005)
+    assert all(1.035 <= r <= 1.05 for r in ratio(lone, "fetch / other", "warp_insts").values())
+    assert all(1.065 <= r <= 1.08 for r in ratio(lone, "intersection", "warp_insts").values())
+    assert all(1.365 <= r <= 1.44 for r in ratio(before, "fetch / other").values())
+    for c, v in lone["configs"].items():
+        assert v["sim"]["regions"]["traversal"]["cycles"] == pytest.approx(
+            before["configs"][c]["sim"]["regions"]["traversal"]["cycles"], rel=1e-3)
+    whole = {c: sum(r["cycles"] for r in v["gpu"]["regions"].values()) /
+             sum(r["cycles"] for r in v["sim"]["regions"].values()) for c, v in lone["configs"].items()}
+    assert min(whole.values()) == pytest.approx(1.035, abs=0.005) and max(whole.values()) == pytest.approx(1.083, abs=0.005)

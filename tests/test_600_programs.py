@@ -471,3 +471,32 @@ def test_631_port_ray_setup_is_the_same_traversal(kernel):
         assert np.array_equal(plain["tri"], port["tri"]) and np.array_equal(plain["t"], port["t"])
         if kernel != "persistent":
             assert plain["steps"] == port["steps"] > 0
+
+
+@pytest.mark.parametrize("kernel", ["while_while", "persistent"])
+def test_632_port_tris_reload_is_the_same_traversal(kernel):
+    """build_kernel(..., port_triangle_test=True, port_tris_reload=True): the triangle pointer re-read
+    from the constant bank per triangle where the kernel's port does (PORT_TRIS_RELOAD, from the cubin's
+    SASS: while-while right after the terminator check, the persistent kernel after the reciprocal).
+    2 instructions more in the intersection region (ldparam + imad: 61 -> 63), the same hits and the same
+    triangle tests lane for lane (while-while's rays sit in fixed warps)."""
+    assert DF.PORT_TRIS_RELOAD[kernel] == {"while_while": "early", "persistent": "after"}[kernel]
+    assert set(DF.PORT_TRIS_RELOAD) == set(DF.KERNELS)
+    with pytest.raises(ValueError, match="port_triangle_test"):
+        DF.build_kernel(kernel, True, True, port_tris_reload=True)
+    progs = [DF.build_kernel(kernel, True, True, True, port_tris_reload=rl) for rl in (False, True)]
+    assert [sum(p.regions[i.region] == "intersection" for i in p.instructions()) for p in progs] == [61, 63]
+    ops = [i.op for i in progs[1].instructions() if progs[1].regions[i.region] == "intersection"]
+    brk = ops.index("brk")  # the terminator's break: the early re-read follows it
+    assert (ops[brk + 1] == "ldparam") == (kernel == "while_while")
+    work = _work("default")
+    gen = work.rays(0, 3)
+    runs = []
+    for prog in progs:
+        run = DF.trace(Device(SMALL), kernel, work.bvh, gen.rays, program=prog)
+        check_hits(run, gen, f"{kernel} port_tris_reload")
+        row0 = _first_pc(prog, "ld.ro.v4", "intersection", imm=0)
+        runs.append((run.tri, run.t.view(np.uint32), int(run.stats.per_pc["thread_insts"][row0])))
+    assert np.array_equal(runs[0][0], runs[1][0]) and np.array_equal(runs[0][1], runs[1][1])
+    if kernel == "while_while":
+        assert runs[0][2] == runs[1][2] > 0

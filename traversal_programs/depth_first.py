@@ -329,7 +329,14 @@ def _port_inner_step(b: KernelBuilder, r: _Ray, schedule: str):
 # The CUDA port's reciprocal 1 / dz (nvcc's IEEE division for sm_90): a range check of the exponent, a taken
 # branch to the fast path (a call to a slow subroutine otherwise), MUFU.RCP and one Newton step.
 RCP_RANGE_BIAS, RCP_EXPONENT_MASK, RCP_RANGE_LIMIT = 0x1800000, 0x7F800000, 0x1FFFFFF
-TRIANGLE_TESTS = ("study", "port", "port_reloaded")  # _Ray.triangle_test
+TRIANGLE_TESTS = ("study", "port", "port_reloaded", "port_reloaded_early")  # _Ray.triangle_test
+# where the depth-first ports re-read the triangle pointer (LDC.64 of the kernel parameter) inside their
+# triangle loop, from cuobjdump -sass of the cubin the device ran: "early" right after the terminator check,
+# before the first row's fma chains ("port_reloaded_early"); "after" after the reciprocal ("port_reloaded",
+# as batch tracing's intersection kernel); build_kernel's port_tris_reload
+PORT_TRIS_RELOAD = {"while_while": "early", "if_if": "after", "speculative_1": "early", "speculative_2": "early",
+                    "speculative_3": "early", "persistent": "after", "dynamic_fetch_warp": "after",
+                    "dynamic_fetch_25": "after", "dynamic_fetch_50": "after", "dynamic_fetch_75": "after"}
 
 
 def _port_reciprocal(b: KernelBuilder, x: Reg, out: Reg, minus_one: Reg, guard: Pred | None = None):
@@ -366,7 +373,9 @@ def _intersect_leaf(b: KernelBuilder, r: _Ray, leaf: Reg, tris: Reg, tie=None):
     SASS runs it, with the same arithmetic: the reciprocal as _port_reciprocal, and the third row's
     test predicated instead of branched over; "port_reloaded" (batch tracing's intersection kernel)
     also re-reads the triangle pointer from the constant bank per triangle, after the reciprocal,
-    as the port's LDC does (its next three loads wait for it). Not reproduced: the port's 64-bit
+    as the port's LDC does (its next three loads wait for it); "port_reloaded_early" re-reads it right
+    after the terminator check, before the first row's chains (PORT_TRIS_RELOAD: where each depth-first
+    port does; build_kernel's port_tris_reload). Not reproduced: the port's 64-bit
     address increment (IADD3 + IADD3.X, one instruction more per triangle)."""
     port = r.triangle_test != "study"
     if port and tie is not None:
@@ -383,6 +392,8 @@ def _intersect_leaf(b: KernelBuilder, r: _Ray, leaf: Reg, tris: Reg, tie=None):
             with b.scope():
                 w0 = b.ld("ro", taddr, width=4)
                 b.break_(guard=b.isetp("eq", w0[0], TERMINATOR))
+                if r.triangle_test == "port_reloaded_early":
+                    b.imad(row, 16, b.param("tris"), out=taddr)
                 oz_ = b.ffma(noz, w0[2], b.ffma(noy, w0[1], b.ffma(nox, w0[0], w0[3])))
                 dz_ = b.ffma(dz, w0[2], b.ffma(dy, w0[1], b.fmul(dx, w0[0])))
                 if port:
@@ -514,7 +525,8 @@ def _traverse(b: KernelBuilder, r: _Ray, nodes: Reg, tris: Reg, spec: KernelSpec
 
 
 def build_kernel(spec: KernelSpec | str, two_operand_minmax: bool = False, port_schedule: bool = False,
-                 port_triangle_test: bool = False, port_ray_setup: bool = False) -> Program:
+                 port_triangle_test: bool = False, port_ray_setup: bool = False,
+                 port_tris_reload: bool = False) -> Program:
     """The kernel's program. two_operand_minmax: the slab test without 3-operand min/max, as
     nvcc compiles it for Volta and later; port_schedule (needs two_operand_minmax): the inner step
     in the order nvcc schedules the CUDA port for sm_90 (_port_inner_step, with the kernel's
@@ -522,7 +534,9 @@ def build_kernel(spec: KernelSpec | str, two_operand_minmax: bool = False, port_
     study's Fermi / Kepler form. port_triangle_test (needs two_operand_minmax): the ray-triangle
     test as the port's SASS runs it (_intersect_leaf, _port_reciprocal), the same arithmetic.
     port_ray_setup (needs two_operand_minmax): the ray's 1/d as the port's SASS computes it, three
-    _port_reciprocal one after another (derive_ray_registers), the same values."""
+    _port_reciprocal one after another (derive_ray_registers), the same values. port_tris_reload (needs
+    port_triangle_test): the triangle pointer re-read from the constant bank per triangle where the
+    kernel's port does (PORT_TRIS_RELOAD)."""
     if isinstance(spec, str):
         if spec not in KERNELS:
             raise ValueError(f"unknown kernel {spec!r}; choose one of {sorted(KERNELS)}")
@@ -537,7 +551,11 @@ def build_kernel(spec: KernelSpec | str, two_operand_minmax: bool = False, port_
         nodes, tris = b.param("nodes"), b.param("tris")  # the only ones the loops need in registers
     stack_base = b.local(STACK_WORDS)
     r = _Ray(b, spec.postpone, two_operand_minmax=two_operand_minmax, load_schedule=schedule)
+    if port_tris_reload and not port_triangle_test:
+        raise ValueError("port_tris_reload is part of the port's triangle test: it needs port_triangle_test=True")
     r.triangle_test = "port" if port_triangle_test else "study"
+    if port_tris_reload:
+        r.triangle_test = {"early": "port_reloaded_early", "after": "port_reloaded"}[PORT_TRIS_RELOAD[spec.name]]
     r.port_ray_setup = port_ray_setup
     if not spec.persistent:
         with b.region("fetch"):

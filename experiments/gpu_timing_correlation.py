@@ -442,6 +442,24 @@ def microbench_sm(gpu, iters: int = 4096) -> dict:
     return out
 
 
+def _launch_inputs(gpu, data_dir: Path):
+    """Per scene (its BVH uploaded) and generation: (scene, generation, rays as numpy, reference t and
+    triangle, and on the device the rays, a results buffer, the ray counter and the SIMT counters);
+    the device buffers are made per generation."""
+    import cupy as cp
+
+    for s in SCENES:
+        d = np.load(data_dir / f"{s}.npz")
+        gpu.upload_scene(d)
+        for g in GENERATIONS:
+            rays_np = d[f"rays{g}"].astype(np.float32)
+            rays = cp.asarray(rays_np)
+            results = cp.empty((len(rays_np), 2), cp.int32)
+            yield (s, g, rays_np, d[f"ref_t{g}"], d[f"ref_tri{g}"], rays, results, cp.zeros(1, cp.int32),
+                   cp.zeros(4, cp.uint64))
+            del rays, results
+
+
 def measure(data_dir: str, out_path: str, cubin: str) -> None:
     import cupy as cp
 
@@ -483,70 +501,60 @@ def measure(data_dir: str, out_path: str, cubin: str) -> None:
     res["local_bytes"] = {n: gpu.f(n).local_size_bytes for n in names}
     res["blocks_per_sm"] = {n: gpu.blocks_per_sm(n) for n in names}
     write_json_atomic(out_path, res)
-    for s in SCENES:
-        d = np.load(data_dir / f"{s}.npz")
-        gpu.upload_scene(d)
-        for g in GENERATIONS:
-            rays_np = d[f"rays{g}"].astype(np.float32)
-            ref_t, ref_tri = d[f"ref_t{g}"], d[f"ref_tri{g}"]
-            n = len(rays_np)
-            rays = cp.asarray(rays_np)
-            results = cp.empty((n, 2), cp.int32)
-            ray_counter = cp.zeros(1, cp.int32)
-            counters = cp.zeros(4, cp.uint64)
-            for k in DF_KERNELS + tuple(BATCH):
-                t0 = time.time()
-                try:
-                    rec = {"rays": n}
-                    if k in BATCH:
-                        t, tri, info = gpu.batch_run(k, rays_np, rays, count=True, timed=False)
-                        rec["count_run"] = hit_check(t, tri, ref_t, ref_tri) | counter_metrics(info["counters"])
-                        rec["passes"] = info["passes"]
-                        runs = []
-                        for _ in range(BATCH_REPEATS):
-                            t, tri, info = gpu.batch_run(k, rays_np, rays, count=False, timed=True)
-                            runs.append(info)
-                        rec |= hit_check(t, tri, ref_t, ref_tri)
-                        ms = [r["kernel_ms"] for r in runs]
-                        rec["kernel_ms_all"] = ms
-                        rec["kernel_ms"] = float(np.median(ms))
-                        rec["wall_ms"] = float(np.median([r["wall_ms"] for r in runs]))
-                        i = int(np.argsort(ms)[len(ms) // 2])
-                        rec["kernel_ms_by_phase"] = runs[i]["kernel_ms_by_phase"]
-                    else:
+    for s, g, rays_np, ref_t, ref_tri, rays, results, ray_counter, counters in _launch_inputs(gpu, data_dir):
+        n = len(rays_np)
+        for k in DF_KERNELS + tuple(BATCH):
+            t0 = time.time()
+            try:
+                rec = {"rays": n}
+                if k in BATCH:
+                    t, tri, info = gpu.batch_run(k, rays_np, rays, count=True, timed=False)
+                    rec["count_run"] = hit_check(t, tri, ref_t, ref_tri) | counter_metrics(info["counters"])
+                    rec["passes"] = info["passes"]
+                    runs = []
+                    for _ in range(BATCH_REPEATS):
+                        t, tri, info = gpu.batch_run(k, rays_np, rays, count=False, timed=True)
+                        runs.append(info)
+                    rec |= hit_check(t, tri, ref_t, ref_tri)
+                    ms = [r["kernel_ms"] for r in runs]
+                    rec["kernel_ms_all"] = ms
+                    rec["kernel_ms"] = float(np.median(ms))
+                    rec["wall_ms"] = float(np.median([r["wall_ms"] for r in runs]))
+                    i = int(np.argsort(ms)[len(ms) // 2])
+                    rec["kernel_ms_by_phase"] = runs[i]["kernel_ms_by_phase"]
+                else:
+                    ray_counter.fill(0)
+                    counters.fill(0)
+                    results.fill(-7)
+                    gpu.df_launch(k + "_count", rays, n, results, ray_counter, counters)
+                    cp.cuda.Device().synchronize()
+                    r = results.get()
+                    rec["count_run"] = hit_check(r[:, 0].view(np.float32), r[:, 1], ref_t, ref_tri) \
+                        | counter_metrics(counters.get())
+                    results.fill(-7)
+                    times = []
+                    for _ in range(TIMED_LAUNCHES + 1):
                         ray_counter.fill(0)
-                        counters.fill(0)
-                        results.fill(-7)
-                        gpu.df_launch(k + "_count", rays, n, results, ray_counter, counters)
-                        cp.cuda.Device().synchronize()
-                        r = results.get()
-                        rec["count_run"] = hit_check(r[:, 0].view(np.float32), r[:, 1], ref_t, ref_tri) \
-                            | counter_metrics(counters.get())
-                        results.fill(-7)
-                        times = []
-                        for _ in range(TIMED_LAUNCHES + 1):
-                            ray_counter.fill(0)
-                            a, b = cp.cuda.Event(), cp.cuda.Event()
-                            a.record()
-                            grid = gpu.df_launch(k, rays, n, results, ray_counter, counters)
-                            b.record()
-                            b.synchronize()
-                            times.append(cp.cuda.get_elapsed_time(a, b))
-                        r = results.get()
-                        rec |= hit_check(r[:, 0].view(np.float32), r[:, 1], ref_t, ref_tri)
-                        rec["grid"] = grid
-                        rec["kernel_ms_all"] = times[1:]  # the first launch warms the L2
-                        rec["kernel_ms"] = float(np.median(times[1:]))
-                    rec["mrays_per_s"] = n / (rec["kernel_ms"] / 1e3) / 1e6
-                    res["configs"][key(s, g, k)] = rec
-                    print(f"{key(s, g, k):32s} {rec['mrays_per_s']:9.1f} Mrays/s  valid {rec['validated']}"
-                          f"/{rec['count_run']['validated']}  T {rec['count_run']['step_efficiency']:.4f} "
-                          f"I {rec['count_run']['test_efficiency']:.4f}  ({time.time() - t0:.1f} s)", flush=True)
-                except Exception as e:  # recorded, the sweep goes on
-                    res["errors"][key(s, g, k)] = repr(e)
-                    print(f"{key(s, g, k)}: ERROR {e!r}", flush=True)
-                write_json_atomic(out_path, res)
-            del rays, results
+                        a, b = cp.cuda.Event(), cp.cuda.Event()
+                        a.record()
+                        grid = gpu.df_launch(k, rays, n, results, ray_counter, counters)
+                        b.record()
+                        b.synchronize()
+                        times.append(cp.cuda.get_elapsed_time(a, b))
+                    r = results.get()
+                    rec |= hit_check(r[:, 0].view(np.float32), r[:, 1], ref_t, ref_tri)
+                    rec["grid"] = grid
+                    rec["kernel_ms_all"] = times[1:]  # the first launch warms the L2
+                    rec["kernel_ms"] = float(np.median(times[1:]))
+                rec["mrays_per_s"] = n / (rec["kernel_ms"] / 1e3) / 1e6
+                res["configs"][key(s, g, k)] = rec
+                print(f"{key(s, g, k):32s} {rec['mrays_per_s']:9.1f} Mrays/s  valid {rec['validated']}"
+                      f"/{rec['count_run']['validated']}  T {rec['count_run']['step_efficiency']:.4f} "
+                      f"I {rec['count_run']['test_efficiency']:.4f}  ({time.time() - t0:.1f} s)", flush=True)
+            except Exception as e:  # recorded, the sweep goes on
+                res["errors"][key(s, g, k)] = repr(e)
+                print(f"{key(s, g, k)}: ERROR {e!r}", flush=True)
+            write_json_atomic(out_path, res)
     write_json_atomic(out_path, res)
 
 
@@ -585,60 +593,50 @@ def measure_queued(data_dir: str, out_path: str, cubin: str, kernels=None) -> No
     print("spin 10 us:", probe, flush=True)
     res["scenes"] = _prepare_data(data_dir)
     write_json_atomic(out_path, res)
-    for s in SCENES:
-        d = np.load(data_dir / f"{s}.npz")
-        gpu.upload_scene(d)
-        for g in GENERATIONS:
-            rays_np = d[f"rays{g}"].astype(np.float32)
-            ref_t, ref_tri = d[f"ref_t{g}"], d[f"ref_tri{g}"]
-            n = len(rays_np)
-            rays = cp.asarray(rays_np)
-            results = cp.empty((n, 2), cp.int32)
-            ray_counter = cp.zeros(1, cp.int32)
-            counters = cp.zeros(4, cp.uint64)
-            for k in DF_KERNELS + tuple(BATCH):
-                if kernels and k not in kernels:
-                    continue
-                t0 = time.time()
-                try:
-                    rec = {"rays": n}
-                    if k in BATCH:
-                        for mode, spin in (("isolated", 0), ("queued", SPIN_CYCLES)):
-                            runs = []
-                            for _ in range(BATCH_REPEATS):
-                                t, tri, info = gpu.batch_run(k, rays_np, rays, count=False, timed=True,
-                                                             spin_cycles=spin)
-                                runs.append(info)
-                            check = hit_check(t, tri, ref_t, ref_tri)
-                            ms = [r["kernel_ms"] for r in runs]
-                            i = int(np.argsort(ms)[len(ms) // 2])
-                            rec[mode] = {"kernel_ms": float(np.median(ms)), "kernel_ms_all": ms,
-                                         "kernel_ms_by_phase": runs[i]["kernel_ms_by_phase"],
-                                         "passes": info["passes"], "validated": check["validated"]}
-                    else:
-                        def launch():
-                            gpu.df_launch(k, rays, n, results, ray_counter, counters)
+    for s, g, rays_np, ref_t, ref_tri, rays, results, ray_counter, counters in _launch_inputs(gpu, data_dir):
+        n = len(rays_np)
+        for k in DF_KERNELS + tuple(BATCH):
+            if kernels and k not in kernels:
+                continue
+            t0 = time.time()
+            try:
+                rec = {"rays": n}
+                if k in BATCH:
+                    for mode, spin in (("isolated", 0), ("queued", SPIN_CYCLES)):
+                        runs = []
+                        for _ in range(BATCH_REPEATS):
+                            t, tri, info = gpu.batch_run(k, rays_np, rays, count=False, timed=True,
+                                                         spin_cycles=spin)
+                            runs.append(info)
+                        check = hit_check(t, tri, ref_t, ref_tri)
+                        ms = [r["kernel_ms"] for r in runs]
+                        i = int(np.argsort(ms)[len(ms) // 2])
+                        rec[mode] = {"kernel_ms": float(np.median(ms)), "kernel_ms_all": ms,
+                                     "kernel_ms_by_phase": runs[i]["kernel_ms_by_phase"],
+                                     "passes": info["passes"], "validated": check["validated"]}
+                else:
+                    def launch():
+                        gpu.df_launch(k, rays, n, results, ray_counter, counters)
 
-                        for mode in ("isolated", "queued"):
-                            results.fill(-7)
-                            ms = [timed(launch, lambda: ray_counter.fill(0), mode == "queued")
-                                  for _ in range(TIMED_LAUNCHES + 1)]
-                            r = results.get()
-                            check = hit_check(r[:, 0].view(np.float32), r[:, 1], ref_t, ref_tri)
-                            rec[mode] = {"kernel_ms": float(np.median(ms[1:])), "kernel_ms_all": ms[1:],
-                                         "validated": check["validated"]}
-                    rec["validated"] = rec["isolated"]["validated"] and rec["queued"]["validated"]
                     for mode in ("isolated", "queued"):
-                        rec[mode]["mrays_per_s"] = n / (rec[mode]["kernel_ms"] / 1e3) / 1e6
-                    res["configs"][key(s, g, k)] = rec
-                    print(f"{key(s, g, k):32s} isolated {rec['isolated']['mrays_per_s']:8.1f}  queued "
-                          f"{rec['queued']['mrays_per_s']:8.1f} Mrays/s  valid {rec['validated']} "
-                          f"({time.time() - t0:.1f} s)", flush=True)
-                except Exception as e:  # recorded, the sweep goes on
-                    res["errors"][key(s, g, k)] = repr(e)
-                    print(f"{key(s, g, k)}: ERROR {e!r}", flush=True)
-                write_json_atomic(out_path, res)
-            del rays, results
+                        results.fill(-7)
+                        ms = [timed(launch, lambda: ray_counter.fill(0), mode == "queued")
+                              for _ in range(TIMED_LAUNCHES + 1)]
+                        r = results.get()
+                        check = hit_check(r[:, 0].view(np.float32), r[:, 1], ref_t, ref_tri)
+                        rec[mode] = {"kernel_ms": float(np.median(ms[1:])), "kernel_ms_all": ms[1:],
+                                     "validated": check["validated"]}
+                rec["validated"] = rec["isolated"]["validated"] and rec["queued"]["validated"]
+                for mode in ("isolated", "queued"):
+                    rec[mode]["mrays_per_s"] = n / (rec[mode]["kernel_ms"] / 1e3) / 1e6
+                res["configs"][key(s, g, k)] = rec
+                print(f"{key(s, g, k):32s} isolated {rec['isolated']['mrays_per_s']:8.1f}  queued "
+                      f"{rec['queued']['mrays_per_s']:8.1f} Mrays/s  valid {rec['validated']} "
+                      f"({time.time() - t0:.1f} s)", flush=True)
+            except Exception as e:  # recorded, the sweep goes on
+                res["errors"][key(s, g, k)] = repr(e)
+                print(f"{key(s, g, k)}: ERROR {e!r}", flush=True)
+            write_json_atomic(out_path, res)
     write_json_atomic(out_path, res)
 
 

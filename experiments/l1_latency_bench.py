@@ -256,7 +256,6 @@ SM_TABLES = {  # name: (lines, chain stride, SM offset); "miss" steps by the SM'
     "hit": (128, 17, 37),         # 16 KB: L1-resident, every line in a chain's warm-up pass (128 < its loads)
     "miss": (131072, 1, 4099),    # 16 MB: L2-resident; an SM's chains cover distinct lines (chains x 2 passes)
 }
-HIT_STEP_LINES = STEP_LINES
 
 
 def sm_key(table: str, lines: int, warps: int) -> str:
@@ -272,16 +271,12 @@ def sm_shape(warps: int, n_sm: int) -> tuple[int, int]:
     return n_sm * (warps // 32), 1024
 
 
-def sm_chains(warps: int, lines: int) -> int:
-    return warps * lines
-
-
 def sm_table_words(table: str, warps: int, lines: int) -> np.ndarray:
     """16-B entries {next, 0, 0, 0}, 8 per 128-B line; only a line's first entry is chased. Entry
     8L holds 8 next(L): "hit" next(L) = L + 5, "miss" next(L) = L + (the SM's chains), mod the lines,
     so that a "miss" chain never meets another chain of its SM within its two passes."""
     n, _, _ = SM_TABLES[table]
-    step = HIT_STEP_LINES if table == "hit" else sm_chains(warps, lines)
+    step = STEP_LINES if table == "hit" else warps * lines  # "miss": the SM's chain count
     if table == "miss" and step * 2 * SM_ITERS > n:
         raise ValueError(f"{warps} warps x {lines} lines: the chains would revisit lines")
     t = np.zeros((n * 8, 4), np.uint32)

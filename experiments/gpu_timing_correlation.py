@@ -76,6 +76,10 @@ PORT_TRIANGLE_TEST = True
 # after another, each behind a range check and a branch); not adopted yet: `simulate --port-ray-setup` makes
 # records that say "port_ray_setup": true
 PORT_RAY_SETUP = False
+# and the depth-first ports' reload of the triangle pointer inside their triangle loop (build_kernel's
+# port_tris_reload; batch tracing's intersection kernel reloads it already); not adopted yet:
+# `simulate --port-tris-reload` makes records that say "port_tris_reload": true
+PORT_TRIS_RELOAD = False
 # the committed measurement of batch tracing ran gpu_kernels.cu's earlier leaf collection, the while-while
 # loop batch.py had before its fix (append in the step that reaches a leaf); the port now has batch.py's
 # loop, but until it is measured again batch tracing is not re-simulated (set True with a new measurement)
@@ -1021,7 +1025,8 @@ def simulate_one(args) -> tuple:
                                      for ph in ("collect", "compact", "intersect")}}
     else:
         orig = DF.build_kernel(kernel, two_operand_minmax=TWO_OPERAND_MINMAX, port_schedule=PORT_SCHEDULE,
-                               port_triangle_test=PORT_TRIANGLE_TEST, port_ray_setup=PORT_RAY_SETUP)
+                               port_triangle_test=PORT_TRIANGLE_TEST, port_ray_setup=PORT_RAY_SETUP,
+                               port_tris_reload=PORT_TRIS_RELOAD)
         prog = _relabel_memory(orig)
         bps = meas["blocks_per_sm"][kernel]
         cfg = scaled_preset(gpu_name, n_sm, bps, orig.n_regs)
@@ -1038,6 +1043,7 @@ def simulate_one(args) -> tuple:
     rec |= {"gpu": gpu_name, "n_sm": n_sm, "full_sms": full_sms, "rays": int(len(idx)), "validated": True,
             "two_operand_minmax": TWO_OPERAND_MINMAX, "port_schedule": PORT_SCHEDULE, "port_triangle_test": PORT_TRIANGLE_TEST,
             **({"port_ray_setup": True} if PORT_RAY_SETUP else {}),
+            **({"port_tris_reload": True} if PORT_TRIS_RELOAD and kernel not in BATCH else {}),
             "config": {k: cfg.to_dict()[k] for k in ("alu_lanes_per_scheduler", "l2_bank_bytes_per_cycle",
                                                       "dram_bytes_per_cycle", "registers_per_sm", "mshrs_per_sm",
                                                       "const_latency", "taken_branch_latency",
@@ -1467,6 +1473,8 @@ def main(argv=None) -> int:
     p.add_argument("--jobs", type=int, default=2)
     p.add_argument("--only", nargs="*")
     p.add_argument("--port-ray-setup", action="store_true", help="the ports' 1/d (PORT_RAY_SETUP; not adopted yet)")
+    p.add_argument("--port-tris-reload", action="store_true",
+                   help="the depth-first ports' triangle-pointer reload (PORT_TRIS_RELOAD; not adopted yet)")
     p = sub.add_parser("table")
     p.add_argument("measured")
     p.add_argument("ncu")
@@ -1493,8 +1501,9 @@ def main(argv=None) -> int:
     elif a.cmd == "ncu-parse":
         ncu_parse(a.csv, a.manifest, a.out)
     elif a.cmd == "simulate":
-        global PORT_RAY_SETUP
-        PORT_RAY_SETUP = PORT_RAY_SETUP or a.port_ray_setup  # the worker processes fork with it
+        global PORT_RAY_SETUP, PORT_TRIS_RELOAD
+        PORT_RAY_SETUP = PORT_RAY_SETUP or a.port_ray_setup  # the worker processes fork with them
+        PORT_TRIS_RELOAD = PORT_TRIS_RELOAD or a.port_tris_reload
         simulate(a.measured, a.out, a.sms, a.jobs, a.only)
     elif a.cmd == "adopt-depth-first":
         adopt_depth_first(a.measured, a.ncu, a.new_measured, a.new_ncu, a.note)

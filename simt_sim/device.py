@@ -277,7 +277,8 @@ class Device:
                        np.zeros(n_q, np.int64), np.zeros(n_q, np.int64), np.zeros(n_q, np.int64),
                        np.full(n_q, -1, np.int64), np.zeros(n_q, np.int64), np.zeros((n_sm, NS), np.int64),
                        np.zeros(n_sm, np.int64), np.zeros(n_sm, np.int64),
-                       np.zeros((n_q, max(1, W // NS)), np.int64), np.zeros(n_q, np.int64))
+                       np.zeros((n_q, max(1, W // NS)), np.int64), np.zeros(n_q, np.int64),
+                       np.full((n_q, max(1, W // NS)), E.INF_CYCLE, np.int64), np.zeros((n_q, max(1, W // NS)), np.int64))
         if timing:
             l1 = S.new_cache(n_sm, cfg.l1_bytes // (cfg.l1_line * cfg.l1_ways), cfg.l1_ways)
             ro = l1 if cfg.ro_via_l1 else S.new_cache(n_sm, cfg.ro_bytes // (cfg.ro_line * cfg.ro_ways), cfg.ro_ways)

@@ -74,7 +74,7 @@ STATE_PRIORITY = (9, 9, 3, 4, 5, 1, 2, 0, 9)
 # blocks: dispatch, residency, barriers
 # =====================================================================================================
 @unit
-def launch_block(sm, j, ctaid, cycle, icfg, warps, blocks, sch, gctr, age_counter):
+def launch_block(sm, j, ctaid, cycle, prog, icfg, warps, blocks, sch, gctr, age_counter):
     """Place block `ctaid` in block slot j of SM sm: its warps start at pc 0 with all threads.
     They are the youngest warps of their schedulers: appended to each one's age order."""
     W = icfg[K.IC_MAX_WARPS]
@@ -98,6 +98,8 @@ def launch_block(sm, j, ctaid, cycle, icfg, warps, blocks, sch, gctr, age_counte
         q = sm * NS + (j * WPB + k) % NS
         sch.age_order[q, sch.age_count[q]] = (j * WPB + k) // NS
         sch.age_count[q] += 1
+        sch.elig[q, (j * WPB + k) // NS] = cycle
+        sch.next_op[q, (j * WPB + k) // NS] = next_op_code(0, prog)
         warps.state[g] = W_ACTIVE
         warps.block[g] = bslot
         warps.age[g] = age_counter + k
@@ -126,14 +128,17 @@ def launch_block(sm, j, ctaid, cycle, icfg, warps, blocks, sch, gctr, age_counte
 def release_barrier(sm, bslot, cycle, icfg, fcfg, warps, blocks, sch):
     """Every live warp of the block has arrived: release them (after the barrier latency)."""
     W = icfg[K.IC_MAX_WARPS]
+    NS = icfg[K.IC_N_SCHED]
     BPS = icfg[K.IC_BLOCKS_PER_SM]
     WPB = icfg[K.IC_WARPS_PER_BLOCK]
     blocks.bar[bslot] = 0
-    base = sm * W + (bslot % BPS) * WPB
+    local = (bslot % BPS) * WPB
+    base = sm * W + local
     for k2 in range(WPB):
         if warps.state[base + k2] == W_BARRIER:
             warps.state[base + k2] = W_ACTIVE
             warps.ready[base + k2] = max(warps.ready[base + k2], cycle + np.int64(fcfg[K.FC_BAR_LAT]))
+            sch.elig[sm * NS + (local + k2) % NS, (local + k2) // NS] = warps.ready[base + k2]
     wake_sm(sm, cycle, icfg[K.IC_N_SCHED], sch)
 
 
@@ -184,16 +189,24 @@ def mshr_full(ms, sch, sm, cycle):
 
 
 @inline_unit
-def issuable_now(g, sm, s, cycle, timing, w_state, w_ready, st_pc, st_top, op_unit, can_miss, unit_free, ms, sch):
-    """Warp slot g may issue at `cycle`: active, its operands ready, its next instruction's unit
-    free and, for a load that can miss, an MSHR free (the fast selections' test; the full scan
-    makes the same tests one by one to record which one failed)."""
-    if w_state[g] != W_ACTIVE or w_ready[g] > cycle:
+def next_op_code(pc, prog):
+    """What the fast selections need of a warp's next instruction (Scheds.next_op): its unit,
+    and whether it is a load that can miss (bit 4)."""
+    return prog.op_unit[pc] | (np.int64(prog.can_miss[pc] != 0) << 4)
+
+
+@inline_unit
+def issuable_now(q, k, sm, s, cycle, timing, elig, next_op, unit_free, ms, sch):
+    """Warp k of scheduler q may issue at `cycle`: active, its operands ready, its next
+    instruction's unit free and, for a load that can miss, an MSHR free (the fast selections'
+    test, on the scheduler's mirror rows Scheds.elig / next_op; the full scan makes the same
+    tests one by one on the warp's own state to record which one failed)."""
+    if elig[q, k] > cycle:
         return False
-    pc = st_pc[g, st_top[g] - 1]
-    if unit_free[sm, s, op_unit[pc]] >= cycle + 1:
+    op = next_op[q, k]
+    if unit_free[sm, s, op & 15] >= cycle + 1:
         return False
-    return not (timing and can_miss[pc] != 0 and mshr_full(ms, sch, sm, cycle))
+    return not (timing and op >= 16 and mshr_full(ms, sch, sm, cycle))
 
 
 @inline_unit
@@ -228,6 +241,8 @@ def select_warp(q, sm, s, cycle, sample, timing, prog, icfg, warps, sch, ms, scr
     pc_region = prog.region
     unit_free = sch.unit_free
     inner_count = sch.inner_count
+    elig = sch.elig
+    next_op = sch.next_op
     scan_region = scr.scan_region
     scan_reason = scr.scan_reason
     next_ev = INF_CYCLE
@@ -244,10 +259,10 @@ def select_warp(q, sm, s, cycle, sample, timing, prog, icfg, warps, sch, ms, scr
     if not sample and start_k > 0 and not sched_blocked and policy != POLICY_TWO_LEVEL:
         # greedy fast path: the warp that issued last may issue again
         g = sm * W + s + (start_k - 1) * NS
-        if w_state[g] == W_ACTIVE and w_ready[g] <= cycle:
-            pc = st_pc[g, st_top[g] - 1]
-            if not timing or (unit_free[sm, s, op_unit[pc]] < cycle + 1 and not (
-                    can_miss[pc] != 0 and mshr_full(ms, sch, sm, cycle))):
+        if elig[q, start_k - 1] <= cycle:
+            op = next_op[q, start_k - 1]
+            if not timing or (unit_free[sm, s, op & 15] < cycle + 1 and not (
+                    op >= 16 and mshr_full(ms, sch, sm, cycle))):
                 if not timing or policy == POLICY_GTO:
                     best = g
                     best_k = start_k - 1
@@ -258,10 +273,8 @@ def select_warp(q, sm, s, cycle, sample, timing, prog, icfg, warps, sch, ms, scr
         age_order = sch.age_order
         for i in range(sch.age_count[q]):
             k = age_order[q, i]
-            g = sm * W + s + k * NS
-            if issuable_now(g, sm, s, cycle, timing, w_state, w_ready, st_pc, st_top, op_unit, can_miss, unit_free,
-                            ms, sch):
-                return g, k, True, closest, next_ev, 0
+            if issuable_now(q, k, sm, s, cycle, timing, elig, next_op, unit_free, ms, sch):
+                return sm * W + s + k * NS, k, True, closest, next_ev, 0
     elif best < 0 and not sample and not sched_blocked and policy == POLICY_LRR:
         # fast LRR selection: the full scan's order and eligibility tests, without per-warp state
         # records (which only a sample or a visit that issues nothing needs); the first eligible
@@ -275,8 +288,7 @@ def select_warp(q, sm, s, cycle, sample, timing, prog, icfg, warps, sch, ms, scr
             if w_state[g] == W_FREE:
                 continue
             any_active = True
-            if issuable_now(g, sm, s, cycle, timing, w_state, w_ready, st_pc, st_top, op_unit, can_miss, unit_free,
-                            ms, sch):
+            if issuable_now(q, k, sm, s, cycle, timing, elig, next_op, unit_free, ms, sch):
                 return g, k, True, closest, next_ev, 0
         any_active = False
         best_key = INF_CYCLE
@@ -966,11 +978,12 @@ def issue_instruction(g, sm, s, q, cycle, n_issue_this, sample, timing, stamp, p
 
 
 @inline_unit
-def retire_warp(g, sm, q, cycle, icfg, warps, blocks, sch, ctrs, loop):
+def retire_warp(g, sm, q, cycle, prog, icfg, warps, blocks, sch, ctrs, loop):
     """The warp has no lanes left: free its slot; when its block is done, launch the next block
     of the grid into the block slot."""
     warps.state[g] = W_FREE
     k_free = (g - sm * icfg[K.IC_MAX_WARPS]) // icfg[K.IC_N_SCHED]  # its index within scheduler q
+    sch.elig[q, k_free] = INF_CYCLE
     n_order = sch.age_count[q]
     i = 0
     while sch.age_order[q, i] != k_free:
@@ -990,8 +1003,8 @@ def retire_warp(g, sm, q, cycle, icfg, warps, blocks, sch, ctrs, loop):
         loop[LS_BLOCKS_DONE] += 1
         blocks.state[bslot] = 0
         if loop[LS_NEXT_BLOCK] < icfg[K.IC_N_BLOCKS]:
-            loop[LS_AGE] = launch_block(sm, bslot % icfg[K.IC_BLOCKS_PER_SM], loop[LS_NEXT_BLOCK], cycle + 1, icfg,
-                                        warps, blocks, sch, ctrs.gctr, loop[LS_AGE])
+            loop[LS_AGE] = launch_block(sm, bslot % icfg[K.IC_BLOCKS_PER_SM], loop[LS_NEXT_BLOCK], cycle + 1, prog,
+                                        icfg, warps, blocks, sch, ctrs.gctr, loop[LS_AGE])
             sch.sm_live[sm] += icfg[K.IC_WARPS_PER_BLOCK]
             loop[LS_NEXT_BLOCK] += 1
             wake_sm(sm, cycle, icfg[K.IC_N_SCHED], sch)
@@ -1042,8 +1055,8 @@ def simulate(prog, icfg, fcfg, warps, blocks, sch, ms, ctrs, scr):
         for j in range(BPS):
             for sm in range(n_sm):
                 if loop[LS_NEXT_BLOCK] < NB:
-                    loop[LS_AGE] = launch_block(sm, j, loop[LS_NEXT_BLOCK], 0, icfg, warps, blocks, sch, gctr,
-                                                loop[LS_AGE])
+                    loop[LS_AGE] = launch_block(sm, j, loop[LS_NEXT_BLOCK], 0, prog, icfg, warps, blocks, sch,
+                                                gctr, loop[LS_AGE])
                     sch.sm_live[sm] += WPB
                     loop[LS_NEXT_BLOCK] += 1
     cycle = loop[LS_CYCLE]
@@ -1108,7 +1121,7 @@ def simulate(prog, icfg, fcfg, warps, blocks, sch, ms, ctrs, scr):
                     bslot = warps.block[g]
                     finished = t == 0
                     if finished:
-                        retire_warp(g, sm, q, cycle, icfg, warps, blocks, sch, ctrs, loop)
+                        retire_warp(g, sm, q, cycle, prog, icfg, warps, blocks, sch, ctrs, loop)
                     if blocks.state[bslot] != 0 and blocks.bar[bslot] > 0 and blocks.bar[bslot] >= blocks.live[bslot]:
                         release_barrier(sm, bslot, cycle, icfg, fcfg, warps, blocks, sch)
                     if finished:
@@ -1127,6 +1140,8 @@ def simulate(prog, icfg, fcfg, warps, blocks, sch, ms, ctrs, scr):
                     else:
                         warps.ready[g] = max(t_dep, earliest)
                     warps.wait[g] = wait_mem
+                    sch.elig[q, best_k] = warps.ready[g] if w_state[g] == W_ACTIVE else INF_CYCLE
+                    sch.next_op[q, best_k] = next_op_code(npc, prog)
                     if w_state[g] != W_ACTIVE:
                         break
                     # dual issue: a second independent, non-control instruction in the same issue

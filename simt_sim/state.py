@@ -8,7 +8,11 @@ Records (one field = one array; shapes in the comments):
   Blocks    per block slot (n_sm * blocks_per_sm)
   Scheds    per scheduler (n_sm * n_schedulers) and per SM: issue-slot state and sampling state;
             age_order[q, :age_count[q]] lists scheduler q's resident warps (index within the
-            scheduler) oldest first, so that GTO's selection stops at the first eligible one
+            scheduler) oldest first, so that GTO's selection stops at the first eligible one;
+            elig[q, k] / next_op[q, k] mirror warp k of scheduler q for the fast selections (the cycle
+            from which it may issue: its ready time while active, never otherwise; its next
+            instruction's unit | can_miss << 4), so that a walk reads one row per scheduler instead
+            of each warp's state, stack and program entry
   Cache     one cache level: (instances, sets, ways) tag / lru / ready / dirty
   MemSys    device memory, shared memory, the cache levels (a tuple of Cache, indexed by level id),
             L2 bank and DRAM channel free times, MSHRs, each SM's L1 tag-stage free time, the
@@ -30,7 +34,7 @@ Warps = namedtuple("Warps", "regs_u regs_f preds reg_ready reg_mem pred_ready st
                             "state block age ready wait inner last_issue")
 Blocks = namedtuple("Blocks", "state ctaid live bar")
 Scheds = namedtuple("Scheds", "busy last unit_free vec since next sample_at wait_reason wait_since inner_count "
-                              "sm_next sm_live age_order age_count")
+                              "sm_next sm_live age_order age_count elig next_op")
 Cache = namedtuple("Cache", "tag lru ready dirty")
 MemSys = namedtuple("MemSys", "mem_u shared_u caches l2_bank_free dram_free mshr tag_free alloc_start alloc_end rng")
 Counters = namedtuple("Counters", "ctr hist stall sched_stall mem_ctr mem_fctr gctr warp_ctr pc_ctr err loop loop_f")

@@ -73,13 +73,13 @@ PORT_SCHEDULE = True
 # pointer per triangle); the records before it was adopted say "port_triangle_test": false or nothing
 PORT_TRIANGLE_TEST = True
 # and the ray's 1/d as the ports' SASS computes it (build_kernel's port_ray_setup: three IEEE reciprocals one
-# after another, each behind a range check and a branch); not adopted yet: `simulate --port-ray-setup` makes
-# records that say "port_ray_setup": true
-PORT_RAY_SETUP = False
-# and the depth-first ports' reload of the triangle pointer inside their triangle loop (build_kernel's
-# port_tris_reload; batch tracing's intersection kernel reloads it already); not adopted yet:
-# `simulate --port-tris-reload` makes records that say "port_tris_reload": true
-PORT_TRIS_RELOAD = False
+# after another, each behind a range check and a branch), and the depth-first ports' reload of the triangle
+# pointer inside their triangle loop (build_kernel's port_tris_reload; batch tracing's intersection kernel
+# reloads it already). Adopted on 2026-12-24: the records say "port_ray_setup": true (and the depth-first ones
+# "port_tris_reload": true); those from before are timing_simulated_port_test.json
+# (`simulate --no-port-ray-setup --no-port-tris-reload` makes them)
+PORT_RAY_SETUP = True
+PORT_TRIS_RELOAD = True
 # the committed measurement of batch tracing ran gpu_kernels.cu's earlier leaf collection, the while-while
 # loop batch.py had before its fix (append in the step that reaches a leaf); the port now has batch.py's
 # loop, but until it is measured again batch tracing is not re-simulated (set True with a new measurement)
@@ -1338,10 +1338,13 @@ def batch_phase_markdown(rows: list[dict]) -> str:
     return "\n".join(out)
 
 
-def report_markdown(measured: dict, ncu: dict, simulated: dict, n_sm=COMPARED_SMS, before: dict | None = None) -> str:
+def report_markdown(measured: dict, ncu: dict, simulated: dict, n_sm=COMPARED_SMS, before: dict | None = None,
+                    previous: dict | None = None) -> str:
     """The generated block of docs/hardware_correlation.md: targets, rankings, the side-by-side
     table and the whole card against 8 SMs, all from the committed JSON; with `before` (the records
-    from before the port's step order and the measured costs were adopted), the change per group."""
+    from before the port's step order and the measured costs were adopted), the change per group;
+    with `previous` (the records from before the port's ray setup and triangle-pointer reload), that
+    change per group."""
     cmp = compare(measured, ncu, simulated, n_sm)
     s = cmp["summary"]
     rows = [r for r in cmp["rows"] if "speed_error_per_instruction" in r]
@@ -1389,6 +1392,11 @@ def report_markdown(measured: dict, ncu: dict, simulated: dict, n_sm=COMPARED_SM
                 "`timing_simulated.json`; the speed by CUDA events, and over ncu's kernel duration where ncu profiled "
                 "the configuration):", "",
                 adoption_markdown(adoption_rows(measured, ncu, simulated, before, n_sm))]
+    if previous is not None:
+        out += ["", "Before and after adopting the port's ray setup (three IEEE reciprocals in series) and the "
+                "depth-first ports' triangle-pointer reload (`timing_simulated_port_test.json` against "
+                "`timing_simulated.json`):", "",
+                adoption_markdown(adoption_rows(measured, ncu, simulated, previous, n_sm))]
     if any(r["kernel"] in BATCH for r in cmp["rows"]) and not all(r["kernel"] in BATCH for r in cmp["rows"]):
         # the depth-first kernels alone (batch rows may come from an older simulation: each record says)
         d = compare(measured, ncu, {k: v for k, v in simulated.items() if k.split("@")[0].split("/")[2] not in BATCH},
@@ -1436,6 +1444,7 @@ def report_markdown(measured: dict, ncu: dict, simulated: dict, n_sm=COMPARED_SM
 
 
 def main(argv=None) -> int:
+    global PORT_RAY_SETUP, PORT_TRIS_RELOAD  # simulate's switches set them for its worker processes
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = ap.add_subparsers(dest="cmd", required=True)
     p = sub.add_parser("pack")
@@ -1472,9 +1481,10 @@ def main(argv=None) -> int:
     p.add_argument("--sms", type=int, default=SIMULATED_SMS)
     p.add_argument("--jobs", type=int, default=2)
     p.add_argument("--only", nargs="*")
-    p.add_argument("--port-ray-setup", action="store_true", help="the ports' 1/d (PORT_RAY_SETUP; not adopted yet)")
-    p.add_argument("--port-tris-reload", action="store_true",
-                   help="the depth-first ports' triangle-pointer reload (PORT_TRIS_RELOAD; not adopted yet)")
+    p.add_argument("--port-ray-setup", action=argparse.BooleanOptionalAction, default=PORT_RAY_SETUP,
+                   help="the ports' 1/d (PORT_RAY_SETUP, the default)")
+    p.add_argument("--port-tris-reload", action=argparse.BooleanOptionalAction, default=PORT_TRIS_RELOAD,
+                   help="the depth-first ports' triangle-pointer reload (PORT_TRIS_RELOAD, the default)")
     p = sub.add_parser("table")
     p.add_argument("measured")
     p.add_argument("ncu")
@@ -1501,9 +1511,7 @@ def main(argv=None) -> int:
     elif a.cmd == "ncu-parse":
         ncu_parse(a.csv, a.manifest, a.out)
     elif a.cmd == "simulate":
-        global PORT_RAY_SETUP, PORT_TRIS_RELOAD
-        PORT_RAY_SETUP = PORT_RAY_SETUP or a.port_ray_setup  # the worker processes fork with them
-        PORT_TRIS_RELOAD = PORT_TRIS_RELOAD or a.port_tris_reload
+        PORT_RAY_SETUP, PORT_TRIS_RELOAD = a.port_ray_setup, a.port_tris_reload  # the worker processes fork with them
         simulate(a.measured, a.out, a.sms, a.jobs, a.only)
     elif a.cmd == "adopt-depth-first":
         adopt_depth_first(a.measured, a.ncu, a.new_measured, a.new_ncu, a.note)
@@ -1516,7 +1524,8 @@ def main(argv=None) -> int:
         res = ROOT / "results" / "h100"
         load = (lambda n: json.loads((res / n).read_text()))
         block = report_markdown(load("timing_measured.json"), load("timing_ncu.json"), load("timing_simulated.json"),
-                                before=load("timing_simulated_study_step.json"))
+                                before=load("timing_simulated_study_step.json"),
+                                previous=load("timing_simulated_port_test.json"))
         doc = ROOT / "docs" / "hardware_correlation.md"
         write_doc_block(doc, DOC_BEGIN, DOC_END, block)
         write_doc_block(doc, PHASE_DOC_BEGIN, PHASE_DOC_END,

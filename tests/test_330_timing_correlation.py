@@ -31,11 +31,13 @@ import preset_bandwidth as PB  # noqa: E402
 # 6 scene-generations (1 before), 54 / 66 / 59 of 66 within the K, sectors-per-request and limiter
 # targets, 58 of 66 within 15% at the GPU's instruction count, 61 of 66 against ncu's kernel duration
 # (the CUDA events add the launch overhead: 10.3 us per launch, median)
-EXPECTED = {"within_15pct": 50, "same_fastest": 1, "wee_spr_limiter": (58, 66, 59), "pearson": 0.9919,
-            "per_instruction_within_15pct": 49, "kernel_time_within_15pct": 56}
+EXPECTED = {"within_15pct": 54, "same_fastest": 0, "wee_spr_limiter": (58, 66, 57), "pearson": 0.9912,
+            "per_instruction_within_15pct": 50, "kernel_time_within_15pct": 55}
 # and since 2026-12-24 02:00 the port's triangle test and the L2 hit latency of the footprint chase (284
 # cycles, was 378): the simulator got faster nearly everywhere, 65 -> 50 within 15% (the records with 378
-# and the study's triangle test are timing_simulated_l2_378.json, test_364)
+# and the study's triangle test are timing_simulated_l2_378.json, test_364); since 2026-12-24 05:45 the
+# ports' ray setup and the depth-first ports' triangle-pointer reload: 50 -> 54 within 15%, the same fastest
+# kernel 1 -> 0 of 6, limiter verdicts 59 -> 57 (the records before: timing_simulated_port_test.json)
 
 
 def _load(name):
@@ -120,43 +122,69 @@ def test_334_table_and_summary_recomputed(cmp):
     row = next(r for r in cmp["rows"] if r["config"] == "sibenik/1/while_while")
     assert row["measured"]["event_minus_kernel_us_per_launch"] == pytest.approx(10.72, abs=0.05)
     assert s["median_event_overhead_us_per_launch"] == pytest.approx(10.32, abs=0.01)
-    # where the simulator is too fast: every primary-ray (generation 1) configuration (+9.7% to +35%;
+    # where the simulator is too fast: every primary-ray (generation 1) configuration (+8.5% to +34%;
     # 6 of 28 within 15%); it is slower only on bounce rays (12 configurations, 10 of them Sibenik's
     # generation 3 depth-first kernels, -11.3% to 0%)
     err = {r["config"]: r["speed_error"] for r in cmp["rows"]}
     primary = {k: e for k, e in err.items() if k.split("/")[1] == "1"}
-    assert min(primary.values()) > 0.095 and sum(e <= 0.15 for e in primary.values()) == 6
+    assert min(primary.values()) > 0.085 and sum(e <= 0.15 for e in primary.values()) == 6
     # both corrections (the GPU's instruction count, ncu's kernel duration) leave the time per SASS
-    # instruction: sibenik/1/while_while (+16.2% by events) +4.0% per instruction over the kernel time.
+    # instruction: sibenik/1/while_while (+13.5% by events) +4.2% per instruction over the kernel time.
     # Primary rays then agree within 15% in 21 of 22 profiled configurations; the memory-bound generations
     # come out slow (the GPU's extra instructions hide behind its L1 stalls, so this measure overstates
     # their work)
-    assert row["speed_error"] == pytest.approx(0.1442, abs=5e-4)
-    assert row["speed_error_per_instruction_kernel_time"] == pytest.approx(0.0396, abs=5e-4)
+    assert row["speed_error"] == pytest.approx(0.1355, abs=5e-4)
+    assert row["speed_error_per_instruction_kernel_time"] == pytest.approx(0.0424, abs=5e-4)
     both = s["per_instruction_kernel_time_by_generation"]
-    assert [(v["within_15pct"], v["configs"]) for v in both.values()] == [(17, 22), (21, 22), (21, 22)]
-    assert both[1]["median"] == pytest.approx(0.1036, abs=5e-4) and both[3]["median"] == pytest.approx(-0.0843, abs=5e-4)
+    assert [(v["within_15pct"], v["configs"]) for v in both.values()] == [(18, 22), (21, 22), (21, 22)]
+    assert both[1]["median"] == pytest.approx(0.1081, abs=5e-4) and both[3]["median"] == pytest.approx(-0.0926, abs=5e-4)
     slower = sorted(k for k, e in err.items() if e <= 0)
     assert len(slower) == 12 and all(k.startswith(("sibenik/2/", "sibenik/3/")) for k in slower)
     assert sum(k.startswith("sibenik/3/") for k in slower) == 10
-    assert min(err.values()) == pytest.approx(-0.1131, abs=5e-4)  # sibenik/3/speculative_3
+    assert min(err.values()) == pytest.approx(-0.1181, abs=5e-4)  # sibenik/3/speculative_3
+
+
+def _adoption(after: str, before: str):
+    """adoption_rows of two committed record files, by group; (before, after, configs) within 15% by
+    events and (before, after) within 15% of ncu's kernel time."""
+    rows = {r["group"]: r for r in G.adoption_rows(_load("timing_measured.json"), _load("timing_ncu.json"),
+                                                   _load(after), _load(before))}
+    within = {g: (r["before"]["within_15pct"], r["after"]["within_15pct"], r["after"]["configs"]) for g, r in rows.items()}
+    kt = {g: (r["before"]["kernel_time_within_15pct"], r["after"]["kernel_time_within_15pct"]) for g, r in rows.items()}
+    return rows, within, kt
 
 
 def test_339_before_and_after_the_ports_schedule():
     """The same comparison with the study's step order on the presets without the measured costs
-    (timing_simulated_study_step.json) and with the model as it is (the port's step order everywhere, its
-    triangle test, the measured costs and the footprint chase's L2 latency): within 15% by events 42 -> 50
-    of 84 (primary rays 1 -> 6 of 28, median +27.4% -> +21.5%), over ncu's kernel time 38 -> 56 of 66."""
-    rows = {r["group"]: r for r in G.adoption_rows(_load("timing_measured.json"), _load("timing_ncu.json"),
-                                                   _load("timing_simulated.json"),
-                                                   _load("timing_simulated_study_step.json"))}
-    within = {g: (r["before"]["within_15pct"], r["after"]["within_15pct"], r["after"]["configs"]) for g, r in rows.items()}
+    (timing_simulated_study_step.json) and with the model as it was before the ports' ray setup
+    (timing_simulated_port_test.json: the port's step order everywhere, its triangle test, the measured
+    costs and the footprint chase's L2 latency): within 15% by events 42 -> 50 of 84 (primary rays 1 -> 6
+    of 28, median +27.4% -> +21.5%), over ncu's kernel time 38 -> 56 of 66."""
+    rows, within, kt = _adoption("timing_simulated_port_test.json", "timing_simulated_study_step.json")
     assert within == {"all": (42, 50, 84), "depth-first": (32, 40, 60), "batch tracing": (10, 10, 24),
                       "generation 1": (1, 6, 28), "generation 2": (17, 18, 28), "generation 3": (24, 26, 28)}
-    kt = {g: (r["before"]["kernel_time_within_15pct"], r["after"]["kernel_time_within_15pct"]) for g, r in rows.items()}
     assert kt["all"] == (38, 56) and kt["generation 1"] == (4, 15)
     assert rows["generation 1"]["before"]["median_error"] == pytest.approx(0.274, abs=5e-4)
     assert rows["generation 1"]["after"]["median_error"] == pytest.approx(0.2147, abs=5e-4)
+
+
+def test_367_the_ports_ray_setup_and_triangle_pointer_reload_adopted():
+    """timing_simulated_port_test.json (the model before) against timing_simulated.json: the ports'
+    ray setup (three IEEE reciprocals in series, each behind a range check and a branch) everywhere and
+    the depth-first ports' triangle-pointer reload. Within 15% by events 50 -> 54 of 84 (generation 2
+    18 -> 22), median error +13.5% -> +11.2%; over ncu's kernel time 56 -> 55 of 66 (median +7.7% ->
+    +5.3%). Every record is validated and ran the programs it says."""
+    rows, within, kt = _adoption("timing_simulated.json", "timing_simulated_port_test.json")
+    assert within == {"all": (50, 54, 84), "depth-first": (40, 44, 60), "batch tracing": (10, 10, 24),
+                      "generation 1": (6, 6, 28), "generation 2": (18, 22, 28), "generation 3": (26, 26, 28)}
+    assert kt["all"] == (56, 55) and kt["generation 1"] == (15, 14)
+    assert rows["all"]["before"]["median_error"] == pytest.approx(0.1350, abs=5e-4)
+    assert rows["all"]["after"]["median_error"] == pytest.approx(0.1120, abs=5e-4)
+    before = _load("timing_simulated_port_test.json")
+    assert all(not v.get("port_ray_setup") and not v.get("port_tris_reload") for v in before.values())
+    # the same hits, and the programs executed more instructions: the extra ray setup and reloads
+    now = _load("timing_simulated.json")
+    assert all(now[k]["validated"] and now[k]["warp_insts"] > before[k]["warp_insts"] for k in now)
 
 
 def test_336_docs_block_is_up_to_date():
@@ -164,7 +192,8 @@ def test_336_docs_block_is_up_to_date():
     (`python experiments/gpu_timing_correlation.py docs` rewrites it)."""
     text = (ROOT / "docs" / "hardware_correlation.md").read_text()
     expected = G.report_markdown(_load("timing_measured.json"), _load("timing_ncu.json"),
-                                 _load("timing_simulated.json"), before=_load("timing_simulated_study_step.json"))
+                                 _load("timing_simulated.json"), before=_load("timing_simulated_study_step.json"),
+                                 previous=_load("timing_simulated_port_test.json"))
     assert G.doc_block(text, G.DOC_BEGIN, G.DOC_END).strip() == expected.strip()
 
 
@@ -174,8 +203,9 @@ def test_337_what_each_simulated_record_ran():
     in two-operand min/max as nvcc compiles it for sm_90, and the depth-first programs' inner step in
     the port's order (depth_first's port_schedule, and batch tracing's leaf collection in its cubin's:
     batch.PORT_LOAD_SCHEDULE; the CUDA port has had the same leaf collection since its re-measurement);
-    the ray-triangle test as the port's SASS runs it (port_triangle_test), and the footprint chase's L2
-    hit latency (284)."""
+    the ray-triangle test as the port's SASS runs it (port_triangle_test), the ports' ray setup
+    (port_ray_setup) and, in the depth-first kernels, their triangle-pointer reload (port_tris_reload),
+    and the footprint chase's L2 hit latency (284)."""
     m = _load("timing_measured.json")
     sim = _load("timing_simulated.json")
     assert G.BATCH_PORT_CURRENT and G.PORT_SCHEDULE and m["batch_measurement"]["measured_at"] == "2026-12-21 18:17:11"
@@ -186,6 +216,9 @@ def test_337_what_each_simulated_record_ran():
         assert r["n_sm"] == 132 and r["rays"] == m["configs"][base]["rays"] == m["scenes"][s_][f"rays{g}"], base
         assert r["validated"] and r["two_operand_minmax"] is True and r["port_schedule"] is True, base
         assert r["port_triangle_test"] is G.PORT_TRIANGLE_TEST is True, base
+        # the ports' ray setup everywhere, their triangle-pointer reload in the depth-first kernels
+        assert r["port_ray_setup"] is G.PORT_RAY_SETUP is True, base
+        assert r.get("port_tris_reload") is (None if k in G.BATCH else True) and G.PORT_TRIS_RELOAD, base
         assert (r["config"]["l2_hit_latency"], r["config"]["dram_latency"]) == (284, 500), base
         assert {c: r["config"][c] for c in ("const_latency", "taken_branch_latency", "divergent_branch_latency")} \
             == {"const_latency": 34, "taken_branch_latency": 14, "divergent_branch_latency": 20}, base
@@ -200,8 +233,11 @@ def test_363_batch_tracing_per_phase_against_ncus_kernel_durations():
     loop (results/h100/ncu/batch_*.csv): sibenik/1 runs 4 passes (4 collections, 4 compactions, 4
     intersections: 225.5 / 73.5 / 87.3 us on the GPU). With the port's step order and the L2 latency of
     378 (timing_simulated_l2_378.json) the collection was within -8% to +10% everywhere, compaction 9-23%
-    slow, intersection 18-34% fast; with the footprint chase's 284 and the port's triangle test the
-    collection is 0% to +22% fast, compaction 8-22% slow, intersection 25-52% fast."""
+    slow, intersection 18-34% fast; with the footprint chase's 284 and the port's triangle test
+    (timing_simulated_port_test.json) the collection was 0% to +22% fast, compaction 8-22% slow,
+    intersection 25-52% fast; with the ports' ray setup too (its three serialized reciprocals in the
+    collection and the intersection kernels) the collection is 0% to +21% fast, compaction 8-22% slow,
+    intersection 18-50% fast."""
     rows = {r["config"]: r for r in G.batch_phase_rows(RESULTS / "ncu", _load("timing_simulated.json"))}
     assert len(rows) == 6
     sib = rows["sibenik/1/batch"]
@@ -214,13 +250,17 @@ def test_363_batch_tracing_per_phase_against_ncus_kernel_durations():
     def errors(name):
         rs = G.batch_phase_rows(RESULTS / "ncu", _load(name))
         return {ph: (min(r["speed_error"][ph] for r in rs), max(r["speed_error"][ph] for r in rs)) for ph in G.PHASES}
-    before, now = errors("timing_simulated_l2_378.json"), errors("timing_simulated.json")
+    before, now = errors("timing_simulated_l2_378.json"), errors("timing_simulated_port_test.json")
     assert -0.085 <= before["collect"][0] and before["collect"][1] <= 0.105
     assert -0.235 <= before["compact"][0] and before["compact"][1] <= -0.085
     assert 0.175 <= before["intersect"][0] and before["intersect"][1] <= 0.345
     assert -0.005 <= now["collect"][0] and now["collect"][1] <= 0.225
     assert -0.225 <= now["compact"][0] and now["compact"][1] <= -0.07
     assert 0.245 <= now["intersect"][0] and now["intersect"][1] <= 0.52
+    current = errors("timing_simulated.json")
+    assert 0.0 <= current["collect"][0] and current["collect"][1] <= 0.21
+    assert -0.225 <= current["compact"][0] and current["compact"][1] <= -0.075
+    assert 0.18 <= current["intersect"][0] and current["intersect"][1] <= 0.50
 
 
 def test_364_the_l2_latency_of_the_footprint_chase_against_the_old_378():
@@ -234,7 +274,7 @@ def test_364_the_l2_latency_of_the_footprint_chase_against_the_old_378():
     traversal kernels' L2 load (test_320)."""
     m, n = _load("timing_measured.json"), _load("timing_ncu.json")
     old = G.compare(m, n, _load("timing_simulated_l2_378.json"), G.COMPARED_SMS)["summary"]
-    now = G.compare(m, n, _load("timing_simulated.json"), G.COMPARED_SMS)["summary"]
+    now = G.compare(m, n, _load("timing_simulated_port_test.json"), G.COMPARED_SMS)["summary"]
     assert (old["within_15pct"], now["within_15pct"]) == (65, 50)
     assert (sum(v["same_fastest"] for v in old["ranking"].values()),
             sum(v["same_fastest"] for v in now["ranking"].values())) == (3, 1)

@@ -537,7 +537,7 @@ def test_365_the_occupancy_sweep_on_the_footprint_l2_and_the_port_triangle_test(
     10 us launch latency is 1% of the 0.92 ms launch), Sibenik generation 3 +4.5% at 1 falling to -4.9%
     at 16. So the remaining primary-ray error is present at 1-2 blocks per SM (2-4 warps per SM, latency
     bound), not a full-occupancy cost. The 32-block records equal the whole-card comparison's persistent
-    ones (timing_simulated.json, the same model)."""
+    ones (timing_simulated_port_test.json, the same model)."""
     meas, sim = _load("occupancy_measured.json"), _load("occupancy_simulated_l2_284.json")
     recs = {k: v for k, v in sim.items() if "blocks_per_sm" in v}
     assert len(recs) == 18 and all(v["validated"] and v["port_triangle_test"] and v["knobs"] == {}
@@ -550,7 +550,7 @@ def test_365_the_occupancy_sweep_on_the_footprint_l2_and_the_port_triangle_test(
     assert err[("conference/1/persistent", 1)] == pytest.approx(0.124, abs=5e-4)
     gen3 = [err[("sibenik/3/persistent", k)] for k in ks]
     assert gen3[0] == pytest.approx(0.045, abs=5e-4) and min(gen3) == pytest.approx(-0.049, abs=5e-4)
-    full = _load("timing_simulated.json")
+    full = _load("timing_simulated_port_test.json")  # the same model (before the ports' ray setup)
     for c in ("sibenik/1/persistent", "sibenik/3/persistent", "conference/1/persistent"):
         assert sim[f"{c}@32"]["mrays_per_s"] == full[f"{c}@132"]["mrays_per_s"]
     text = (ROOT / "docs" / "hardware_correlation.md").read_text()

@@ -1007,7 +1007,7 @@ def simulate_one(args) -> tuple:
         prog_regs = max(p.n_regs for p in orig.values())
         cfg = scaled_preset(gpu_name, n_sm, bps, prog_regs)
         relabeled = {k: _relabel_memory(p) for k, p in orig.items()}
-        pkey = (variant, TWO_OPERAND_MINMAX, PORT_SCHEDULE, PORT_TRIANGLE_TEST) + ((True,) if PORT_RAY_SETUP else ())
+        pkey = BT.program_key(variant, TWO_OPERAND_MINMAX, PORT_SCHEDULE, PORT_TRIANGLE_TEST, PORT_RAY_SETUP)
         BT.PROGRAMS[pkey] = relabeled
         try:
             dev = warm_device(cfg)

@@ -63,6 +63,9 @@ assert (_M.E_ADDR_RANGE, _M.E_MISALIGNED, _M.E_SHARED_RANGE, _M.E_LOCAL_RANGE, _
 RUN_DONE, RUN_PAUSED, RUN_ERROR = 0, 1, 2
 
 W_FREE, W_ACTIVE, W_BARRIER = 0, 1, 2
+# Scheds.next_op: a warp's next instruction's unit (low bits) and whether it is a load that can miss
+NEXT_OP_UNIT_MASK, NEXT_OP_CAN_MISS = 15, 16
+assert len(isa.UNIT_NAMES) <= NEXT_OP_UNIT_MASK + 1
 INF_CYCLE = np.int64(1) << 62
 FULL = np.uint32(0xFFFFFFFF)
 # which blocked warp explains an idle scheduler: replays, then unit, MSHR, scoreboard, memory, barrier
@@ -192,7 +195,7 @@ def mshr_full(ms, sch, sm, cycle):
 def next_op_code(pc, prog):
     """What the fast selections need of a warp's next instruction (Scheds.next_op): its unit,
     and whether it is a load that can miss (bit 4)."""
-    return prog.op_unit[pc] | (np.int64(prog.can_miss[pc] != 0) << 4)
+    return prog.op_unit[pc] | (NEXT_OP_CAN_MISS if prog.can_miss[pc] != 0 else 0)
 
 
 @inline_unit
@@ -204,9 +207,9 @@ def issuable_now(q, k, sm, s, cycle, timing, elig, next_op, unit_free, ms, sch):
     if elig[q, k] > cycle:
         return False
     op = next_op[q, k]
-    if unit_free[sm, s, op & 15] >= cycle + 1:
+    if unit_free[sm, s, op & NEXT_OP_UNIT_MASK] >= cycle + 1:
         return False
-    return not (timing and op >= 16 and mshr_full(ms, sch, sm, cycle))
+    return not (timing and op & NEXT_OP_CAN_MISS != 0 and mshr_full(ms, sch, sm, cycle))
 
 
 @inline_unit
@@ -261,8 +264,8 @@ def select_warp(q, sm, s, cycle, sample, timing, prog, icfg, warps, sch, ms, scr
         g = sm * W + s + (start_k - 1) * NS
         if elig[q, start_k - 1] <= cycle:
             op = next_op[q, start_k - 1]
-            if not timing or (unit_free[sm, s, op & 15] < cycle + 1 and not (
-                    op >= 16 and mshr_full(ms, sch, sm, cycle))):
+            if not timing or (unit_free[sm, s, op & NEXT_OP_UNIT_MASK] < cycle + 1 and not (
+                    op & NEXT_OP_CAN_MISS != 0 and mshr_full(ms, sch, sm, cycle))):
                 if not timing or policy == POLICY_GTO:
                     best = g
                     best_k = start_k - 1

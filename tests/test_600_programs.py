@@ -45,8 +45,24 @@ def _pcs(prog, opname, region) -> list:
     return [pc for pc, ins in enumerate(prog.instructions()) if ins.op == opname and prog.regions[ins.region] == region]
 
 
+def _trace_checked(kernel, prog, work, gen, batch_phase, label, **batch_options):
+    """One traced run of `prog` (a depth-first kernel's) or of batch tracing with the port's step
+    order and `batch_options`, its hits checked against the reference: (run, the stats of the launches
+    that ran `prog`: the depth-first launch, or batch tracing's `batch_phase` launches)."""
+    from traversal_programs import batch as BT
+
+    if kernel == "batch":
+        run = BT.trace_batch(Device(SMALL), work.bvh, gen.rays, two_operand_minmax=True, port_schedule=True,
+                             **batch_options)
+        stats = run.phase_stats(batch_phase)
+    else:
+        run = DF.trace(Device(SMALL), kernel, work.bvh, gen.rays, program=prog)
+        stats = [run.stats]
+    check_hits(run, gen, f"{kernel} {label}")
+    return run, stats
+
+
 def _first_pc(prog, opname, region, imm=None):
-    from simt_sim import isa
     for pc, ins in enumerate(prog.instructions()):
         if ins.op == opname and prog.regions[ins.region] == region and (imm is None or ins.imm == imm):
             return pc
@@ -411,14 +427,8 @@ def test_619_port_triangle_test_is_the_same_traversal(kernel):
         gen = work.rays(0, g)
         runs = []
         for pt, prog in zip((False, True), progs):
-            if kernel == "batch":
-                run = BT.trace_batch(Device(SMALL), work.bvh, gen.rays, two_operand_minmax=True, port_schedule=True,
-                                     port_triangle_test=pt)
-                stats = run.phase_stats("intersect")
-            else:
-                run = DF.trace(Device(SMALL), kernel, work.bvh, gen.rays, program=prog)
-                stats = [run.stats]
-            check_hits(run, gen, f"{kernel} port_triangle_test={pt}")
+            run, stats = _trace_checked(kernel, prog, work, gen, "intersect", f"port_triangle_test={pt}",
+                                        port_triangle_test=pt)
             row0 = _first_pc(prog, "ld.ro.v4", "intersection", imm=0)
             runs.append(dict(tri=run.tri, t=run.t.view(np.uint32),
                              tests=sum(int(s.per_pc["thread_insts"][row0]) for s in stats),
@@ -456,14 +466,8 @@ def test_631_port_ray_setup_is_the_same_traversal(kernel):
         gen = work.rays(0, g)
         runs = []
         for rs, prog in zip((False, True), progs):
-            if kernel == "batch":
-                run = BT.trace_batch(Device(SMALL), work.bvh, gen.rays, two_operand_minmax=True, port_schedule=True,
-                                     port_triangle_test=True, port_ray_setup=rs)
-                stats = run.phase_stats("collect")
-            else:
-                run = DF.trace(Device(SMALL), kernel, work.bvh, gen.rays, program=prog)
-                stats = [run.stats]
-            check_hits(run, gen, f"{kernel} port_ray_setup={rs}")
+            run, stats = _trace_checked(kernel, prog, work, gen, "collect", f"port_ray_setup={rs}",
+                                        port_triangle_test=True, port_ray_setup=rs)
             step = _first_pc(prog, "ld.ro.v4", "traversal", imm=0)
             runs.append(dict(tri=run.tri, t=run.t.view(np.uint32),
                              steps=sum(int(s.per_pc["thread_insts"][step]) for s in stats)))
@@ -493,8 +497,7 @@ def test_632_port_tris_reload_is_the_same_traversal(kernel):
     gen = work.rays(0, 3)
     runs = []
     for prog in progs:
-        run = DF.trace(Device(SMALL), kernel, work.bvh, gen.rays, program=prog)
-        check_hits(run, gen, f"{kernel} port_tris_reload")
+        run, _ = _trace_checked(kernel, prog, work, gen, None, "port_tris_reload")
         row0 = _first_pc(prog, "ld.ro.v4", "intersection", imm=0)
         runs.append((run.tri, run.t.view(np.uint32), int(run.stats.per_pc["thread_insts"][row0])))
     assert np.array_equal(runs[0][0], runs[1][0]) and np.array_equal(runs[0][1], runs[1][1])

@@ -286,18 +286,24 @@ PROGRAMS: dict = {}
 COLLECT_VARIANTS = {"plain": None, "warp": 0, "25": 8, "50": 16}
 
 
+def program_key(collect: str = "plain", two_operand_minmax: bool = False, port_schedule: bool = False,
+                port_triangle_test: bool = False, port_ray_setup: bool = False) -> tuple:
+    """The PROGRAMS key of a variant's programs (programs()); port_ray_setup is in it only when set,
+    so that the keys from before it existed still name the same programs."""
+    return (collect, two_operand_minmax, port_schedule, port_triangle_test) + ((True,) if port_ray_setup else ())
+
+
 def programs(collect: str = "plain", two_operand_minmax: bool = False, port_schedule: bool = False,
              port_triangle_test: bool = False, port_ray_setup: bool = False) -> dict:
-    """The three programs of a leaf-collection variant, built once (PROGRAMS, keyed by (variant,
-    two_operand_minmax, port_schedule, port_triangle_test): the min/max form, the port's step order and
-    its triangle test of depth_first.build_kernel; the port's forms need the two-operand form;
-    port_ray_setup: the collection's 1/d as the port computes it; the key has it only when set)."""
+    """The three programs of a leaf-collection variant, built once (PROGRAMS, keyed by program_key): the
+    min/max form, the port's step order and its triangle test of depth_first.build_kernel; port_ray_setup:
+    the collection's 1/d as the port computes it; the port's forms need the two-operand form."""
     if collect not in COLLECT_VARIANTS:
         raise ValueError(f"unknown leaf-collection variant {collect!r}; choose one of {list(COLLECT_VARIANTS)}")
     if (port_schedule or port_triangle_test or port_ray_setup) and not two_operand_minmax:
-        raise ValueError("the port's step order and triangle test (port_schedule, port_triangle_test) need "
-                         "two_operand_minmax")
-    k = (collect, two_operand_minmax, port_schedule, port_triangle_test) + ((True,) if port_ray_setup else ())
+        raise ValueError("the port's step order, triangle test and ray setup (port_schedule, port_triangle_test, "
+                         "port_ray_setup) need two_operand_minmax")
+    k = program_key(collect, two_operand_minmax, port_schedule, port_triangle_test, port_ray_setup)
     if k not in PROGRAMS:
         th = COLLECT_VARIANTS[collect]
         plain = PROGRAMS.get(("plain", False, False, False), {})  # compaction and intersection have no slab test

@@ -544,6 +544,8 @@ def build_kernel(spec: KernelSpec | str, two_operand_minmax: bool = False, port_
     if (port_schedule or port_triangle_test or port_ray_setup) and not two_operand_minmax:
         raise ValueError("port_schedule / port_triangle_test / port_ray_setup are the sm_90 port's order: they "
                          "need two_operand_minmax=True")
+    if port_tris_reload and not port_triangle_test:
+        raise ValueError("port_tris_reload is part of the port's triangle test: it needs port_triangle_test=True")
     schedule = PORT_LOAD_SCHEDULE.get(spec.name, "together") if port_schedule else None
     b = KernelBuilder(spec.name)
     with b.region("fetch"):
@@ -551,8 +553,6 @@ def build_kernel(spec: KernelSpec | str, two_operand_minmax: bool = False, port_
         nodes, tris = b.param("nodes"), b.param("tris")  # the only ones the loops need in registers
     stack_base = b.local(STACK_WORDS)
     r = _Ray(b, spec.postpone, two_operand_minmax=two_operand_minmax, load_schedule=schedule)
-    if port_tris_reload and not port_triangle_test:
-        raise ValueError("port_tris_reload is part of the port's triangle test: it needs port_triangle_test=True")
     r.triangle_test = "port" if port_triangle_test else "study"
     if port_tris_reload:
         r.triangle_test = {"early": "port_reloaded_early", "after": "port_reloaded"}[PORT_TRIS_RELOAD[spec.name]]

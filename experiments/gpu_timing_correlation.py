@@ -972,8 +972,10 @@ def sim_metrics(stats_list, progs, orig_progs, n_rays_scaled) -> dict:
         "dram_bytes": dram, "dram_utilization": dram / time_s / peak if time_s else 0.0,
         "l2_busy": mem("l2_busy_cycles") / (cycles * cfg["l2_banks"]) if cycles else 0.0,
         "dram_busy": mem("dram_busy_cycles") / (cycles * cfg["dram_channels"]) if cycles else 0.0,
-        # the L1 tag stage's busy fraction (one stage per SM; ncu's L1TEX throughput is led by it)
-        "l1_tag_busy": mem("l1_tag_lookups") * cfg.get("l1_tag_cycles_per_line", 0.0) / (cycles * cfg["n_sm"])
+        # the L1 tag (and data) stage's busy fraction (one stage per SM; ncu's L1TEX throughput is led by
+        # it); stats from before the data stage count only the tag lookups
+        "l1_tag_busy": (mem("l1_stage_busy_cycles") if "l1_stage_busy_cycles" in stats_list[0].memory
+                        else mem("l1_tag_lookups") * cfg.get("l1_tag_cycles_per_line", 0.0)) / (cycles * cfg["n_sm"])
         if cycles else 0.0,
         "l1_tag_wait_cycles": mem("l1_tag_wait_cycles"),
         "stall_groups": groups, "top_stalls": [[k, f] for f, k in top],
@@ -1048,14 +1050,16 @@ def simulate_one(args) -> tuple:
                                                       "dram_bytes_per_cycle", "registers_per_sm", "mshrs_per_sm",
                                                       "const_latency", "taken_branch_latency",
                                                       "divergent_branch_latency", "l2_hit_latency",
-                                                      "dram_latency")},
+                                                      "dram_latency", "l1_load_cycles_per_word",
+                                                      "l1_vector_load_latency", "l1_load_group_latency")},
             "blocks_per_sm": occ["blocks_per_sm"], "theoretical_occupancy": occ["theoretical_occupancy"],
             "registers_sim": max(p.n_regs for p in origs), "sim_wall_s": time.time() - t0} | extra
     return key(scene, gen, kernel), rec
 
 
-def simulate(measured: str, out: str, n_sm: int, jobs: int, only: list[str] | None = None) -> None:
-    from concurrent.futures import ProcessPoolExecutor
+def simulate(measured: str, out: str, n_sm: int, jobs: int, only: list[str] | None = None,
+             skip: list[str] | None = None) -> None:
+    from concurrent.futures import ProcessPoolExecutor, as_completed
 
     res = json.loads(Path(out).read_text()) if Path(out).exists() else {}
     meas = json.loads(Path(measured).read_text())
@@ -1064,7 +1068,7 @@ def simulate(measured: str, out: str, n_sm: int, jobs: int, only: list[str] | No
     order = sorted(configs(), key=lambda c: (first.index(c[2]) if c[2] in first else len(first), c[0], c[1]))
     todo = [(s, g, k, n_sm, measured) for s, g, k in order
             if key(s, g, k) in meas["configs"] and f"{key(s, g, k)}@{n_sm}" not in res
-            and (not only or any(o in key(s, g, k) for o in only))]
+            and (not only or any(o in key(s, g, k) for o in only)) and not (skip and key(s, g, k) in skip)]
     if not BATCH_PORT_CURRENT and any(k in BATCH for _, _, k, _, _ in todo):
         # the measured CUDA port collects leaves with the loop from before batch.py's fix: a
         # simulation of today's programs would compare two different programs
@@ -1072,8 +1076,9 @@ def simulate(measured: str, out: str, n_sm: int, jobs: int, only: list[str] | No
               "(the committed batch records simulate the port's loop)", flush=True)
         todo = [t for t in todo if t[2] not in BATCH]
     print(f"{len(todo)} configurations to simulate on {n_sm} SMs", flush=True)
-    with ProcessPoolExecutor(jobs) as ex:
-        for k, rec in ex.map(simulate_one, todo):
+    with ProcessPoolExecutor(jobs) as ex:  # each record written as it completes: a cut-off sweep keeps them
+        for fut in as_completed([ex.submit(simulate_one, t) for t in todo]):
+            k, rec = fut.result()
             res[f"{k}@{n_sm}"] = rec
             write_json_atomic(out, res)
             print(f"{k:32s} {rec['mrays_per_s']:9.1f} Mrays/s  K {rec['warp_execution_efficiency']:.3f}  "
@@ -1090,10 +1095,23 @@ def pearson(x, y) -> float:
     return float(np.corrcoef(x, y)[0, 1])
 
 
-def compare(measured: dict, ncu: dict, simulated: dict, n_sm=COMPARED_SMS) -> dict:
+def queued_speed(m: dict, q: dict | None) -> dict:
+    """The measured speed without the host's launch latency: `measure-queued` timed every configuration
+    on one card both as `measure` does (isolated) and behind a spin kernel (queued); its queued /
+    isolated ratio applied to this record's isolated speed (a card-independent host cost, as the
+    launch latency is), and that card's own speeds."""
+    if not q or not q.get("validated"):
+        return {}
+    iso, que = q["isolated"]["mrays_per_s"], q["queued"]["mrays_per_s"]
+    return {"mrays_per_s_queued": m["mrays_per_s"] * que / iso, "queued_gain": que / iso,
+            "queued_card_isolated": iso, "queued_card_queued": que}
+
+
+def compare(measured: dict, ncu: dict, simulated: dict, n_sm=COMPARED_SMS, queued: dict | None = None) -> dict:
     """Rows of (configuration, measured, simulated) with errors, Pearson r and per-generation
     rankings. n_sm: the simulated SM count to compare, or several in order of preference (each
-    configuration takes the first one simulated)."""
+    configuration takes the first one simulated). queued: a `measure-queued` record (its speeds
+    without the launch latency, queued_speed)."""
     prefs = (n_sm,) if isinstance(n_sm, int) else tuple(n_sm)
     rows = []
     for s, g, k in configs():
@@ -1103,6 +1121,7 @@ def compare(measured: dict, ncu: dict, simulated: dict, n_sm=COMPARED_SMS) -> di
         if m is None or sim is None:
             continue
         n = ncu_derived(ncu[kk]) if kk in ncu else {}
+        n |= queued_speed(m, queued["configs"].get(kk) if queued else None)
         speed = kernel_time_speed(m, n)
         if speed is not None:
             n["mrays_per_s_kernel_time"] = speed
@@ -1123,6 +1142,8 @@ def compare(measured: dict, ncu: dict, simulated: dict, n_sm=COMPARED_SMS) -> di
         r["speed_error"] = sm["mrays_per_s"] / m["mrays_per_s"] - 1
         if m.get("mrays_per_s_kernel_time"):
             r["speed_error_kernel_time"] = sm["mrays_per_s"] / m["mrays_per_s_kernel_time"] - 1
+        if m.get("mrays_per_s_queued"):
+            r["speed_error_queued"] = sm["mrays_per_s"] / m["mrays_per_s_queued"] - 1
         if m.get("warp_insts"):
             # the simulator's speed had it executed the GPU's SASS instruction count at its own rate:
             # separates the timing model from the programs' instruction counts (builder vs nvcc)
@@ -1174,6 +1195,27 @@ def compare(measured: dict, ncu: dict, simulated: dict, n_sm=COMPARED_SMS) -> di
             summary["median_speed_error_kernel_time"] = float(np.median(kt))
             summary["median_event_overhead_us_per_launch"] = float(np.median(
                 [r["measured"]["event_minus_kernel_us_per_launch"] for r in rows if "speed_error_kernel_time" in r]))
+        qe = [r for r in rows if "speed_error_queued" in r]
+        summary["queued_compared"] = len(qe)
+        if qe:
+            summary["within_15pct_queued"] = sum(abs(r["speed_error_queued"]) <= 0.15 for r in qe)
+            summary["median_speed_error_queued"] = float(np.median([r["speed_error_queued"] for r in qe]))
+            summary["queued_gain_median"] = float(np.median([r["measured"]["queued_gain"] for r in qe]))
+            summary["queued_gain_range"] = [float(min(r["measured"]["queued_gain"] for r in qe)),
+                                            float(max(r["measured"]["queued_gain"] for r in qe))]
+            card = [r["measured"]["queued_card_isolated"] / r["measured"]["mrays_per_s"] for r in qe]
+            summary["queued_card_over_measured_isolated"] = [float(min(card)), float(np.median(card)), float(max(card))]
+            qrank = {}
+            for sg in {f"{r['scene']}/{r['generation']}" for r in qe}:
+                rs = [r for r in qe if f"{r['scene']}/{r['generation']}" == sg]
+                fm = max(rs, key=lambda r: r["measured"]["mrays_per_s_queued"])["kernel"]
+                qrank[sg] = fm == max(rs, key=lambda r: r["simulated"]["mrays_per_s"])["kernel"]
+            summary["same_fastest_queued"] = sum(qrank.values())
+            for fam, ks in (("depth_first", set(DF_KERNELS)), ("batch", set(BATCH))):
+                e = [r["speed_error_queued"] for r in qe if r["kernel"] in ks]
+                if e:
+                    summary[f"queued_{fam}"] = {"within_15pct": sum(abs(x) <= 0.15 for x in e), "configs": len(e),
+                                                "median": float(np.median(e))}
         per_inst = [r["speed_error_per_instruction"] for r in rows if "speed_error_per_instruction" in r]
         summary["within_15pct_per_instruction"] = sum(abs(e) <= 0.15 for e in per_inst)
         summary["per_instruction_compared"] = len(per_inst)
@@ -1202,9 +1244,9 @@ def spearman(x, y) -> float:
 
 def table(cmp: dict) -> str:
     """Markdown: one row per configuration."""
-    lines = ["| scene | gen | kernel | Mrays/s GPU | sim | error | K GPU | sim | issue util GPU | sim | L1 hit GPU | sim "
-             "| L2 hit GPU | sim | gld sect/req GPU | sim | DRAM GB/s GPU | sim | simulated SMs |",
-             "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    lines = ["| scene | gen | kernel | Mrays/s GPU | sim | error | error (queued) | K GPU | sim | issue util GPU | sim "
+             "| L1 hit GPU | sim | L2 hit GPU | sim | gld sect/req GPU | sim | DRAM GB/s GPU | sim | simulated SMs |",
+             "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
 
     def f(v, fmt):
         return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else format(v, fmt)
@@ -1212,6 +1254,7 @@ def table(cmp: dict) -> str:
         m, s = r["measured"], r["simulated"]
         lines.append(f"| {r['scene']} | {r['generation']} | {r['kernel']} | {f(m['mrays_per_s'], '.0f')} | "
                      f"{f(s['mrays_per_s'], '.0f')} | {r['speed_error']:+.0%} | "
+                     f"{format(r['speed_error_queued'], '+.0%') if 'speed_error_queued' in r else '-'} | "
                      f"{f(m.get('warp_execution_efficiency'), '.3f')} | {f(s['warp_execution_efficiency'], '.3f')} | "
                      f"{f(m.get('issue_slot_utilization'), '.2f')} | {f(s['issue_slot_utilization'], '.2f')} | "
                      f"{f(m.get('l1_hit_rate'), '.2f')} | {f(s['l1_hit_rate'], '.2f')} | "
@@ -1246,12 +1289,13 @@ def write_doc_block(doc, begin: str, end: str, block: str) -> None:
     Path(doc).write_text(text[:i] + "\n" + block + "\n" + text[j:])
 
 
-def adoption_rows(measured: dict, ncu: dict, after: dict, before: dict, n_sm=COMPARED_SMS) -> list[dict]:
+def adoption_rows(measured: dict, ncu: dict, after: dict, before: dict, n_sm=COMPARED_SMS,
+                  queued: dict | None = None) -> list[dict]:
     """The comparison before (`before`: the simulated records of the study's step order on the presets
     without the measured costs) and after adopting the port's step order and the costs, per group of
-    configurations: within 15% of the measured speed (by events and over ncu's kernel duration) and
-    the median signed error."""
-    cb, ca = compare(measured, ncu, before, n_sm), compare(measured, ncu, after, n_sm)
+    configurations: within 15% of the measured speed (by events, over ncu's kernel duration and, with
+    `queued`, without the launch latency) and the median signed error."""
+    cb, ca = compare(measured, ncu, before, n_sm, queued), compare(measured, ncu, after, n_sm, queued)
     groups = [("all", lambda r: True), ("depth-first", lambda r: r["kernel"] not in BATCH),
               ("batch tracing", lambda r: r["kernel"] in BATCH)] + \
         [(f"generation {g}", lambda r, g=g: r["generation"] == g) for g in GENERATIONS]
@@ -1265,20 +1309,32 @@ def adoption_rows(measured: dict, ncu: dict, after: dict, before: dict, n_sm=COM
                         "median_error": float(np.median([r["speed_error"] for r in rows])),
                         "kernel_time_compared": len(kt), "kernel_time_within_15pct": sum(abs(e) <= 0.15 for e in kt),
                         "median_error_kernel_time": float(np.median(kt)) if kt else None}
+            qe = [r["speed_error_queued"] for r in rows if "speed_error_queued" in r]
+            if qe:
+                rec[tag] |= {"queued_compared": len(qe), "queued_within_15pct": sum(abs(e) <= 0.15 for e in qe),
+                             "median_error_queued": float(np.median(qe))}
         out.append(rec)
     return out
 
 
 def adoption_markdown(rows: list[dict]) -> str:
+    queued = any("queued_compared" in r["after"] for r in rows)
     lines = ["| configurations | within 15% (events) before / after | median error before / after | "
-             "within 15% of ncu's kernel time before / after | median before / after |", "|---|---:|---:|---:|---:|"]
+             "within 15% of ncu's kernel time before / after | median before / after |"
+             + (" within 15% without the launch latency (queued) before / after | median before / after |"
+                if queued else ""), "|---|---:|---:|---:|---:|" + ("---:|---:|" if queued else "")]
     for r in rows:
         b, a = r["before"], r["after"]
         kt = (f"{b['kernel_time_within_15pct']} / {a['kernel_time_within_15pct']} of {a['kernel_time_compared']} | "
               f"{b['median_error_kernel_time']:+.1%} / {a['median_error_kernel_time']:+.1%}") \
             if a["kernel_time_compared"] else "- | -"
+        q = ""
+        if queued:
+            q = (f" {b['queued_within_15pct']} / {a['queued_within_15pct']} of {a['queued_compared']} | "
+                 f"{b['median_error_queued']:+.1%} / {a['median_error_queued']:+.1%} |") \
+                if "queued_compared" in a else " - | - |"
         lines.append(f"| {r['group']} | {b['within_15pct']} / {a['within_15pct']} of {a['configs']} | "
-                     f"{b['median_error']:+.1%} / {a['median_error']:+.1%} | {kt} |")
+                     f"{b['median_error']:+.1%} / {a['median_error']:+.1%} | {kt} |" + q)
     return "\n".join(lines)
 
 
@@ -1339,13 +1395,14 @@ def batch_phase_markdown(rows: list[dict]) -> str:
 
 
 def report_markdown(measured: dict, ncu: dict, simulated: dict, n_sm=COMPARED_SMS, before: dict | None = None,
-                    previous: dict | None = None) -> str:
+                    previous: dict | None = None, queued: dict | None = None, ports: dict | None = None) -> str:
     """The generated block of docs/hardware_correlation.md: targets, rankings, the side-by-side
     table and the whole card against 8 SMs, all from the committed JSON; with `before` (the records
     from before the port's step order and the measured costs were adopted), the change per group;
     with `previous` (the records from before the port's ray setup and triangle-pointer reload), that
-    change per group."""
-    cmp = compare(measured, ncu, simulated, n_sm)
+    change per group; with `queued` (measure-queued), the speed without the launch latency; with `ports`
+    (the records from before the L1 data stage), that change."""
+    cmp = compare(measured, ncu, simulated, n_sm, queued)
     s = cmp["summary"]
     rows = [r for r in cmp["rows"] if "speed_error_per_instruction" in r]
     ratio = float(np.median([r["measured"]["warp_insts"] / r["simulated"]["warp_insts"] for r in rows]))
@@ -1368,6 +1425,14 @@ def report_markdown(measured: dict, ncu: dict, simulated: dict, n_sm=COMPARED_SM
            f"{s['median_abs_speed_error']:+.0%}; Pearson r {s['pearson_mrays']:.3f} across configurations) |",
            f"| same fastest kernel per generation | {sum(v['same_fastest'] for v in s['ranking'].values())} of "
            f"{len(s['ranking'])} scene-generations |",
+           *([f"| Mrays/s within 15% of the speed without the host's launch latency (`measure-queued` on the "
+              f"{queued['device']}: its queued / isolated speed, {s['queued_gain_range'][0]:.3f}-"
+              f"{s['queued_gain_range'][1]:.3f}, median {s['queued_gain_median']:.3f}, applied to the measured speed) | "
+              f"**{s['within_15pct_queued']} of {s['queued_compared']}** (median {s['median_speed_error_queued']:+.1%}; "
+              f"depth-first {s['queued_depth_first']['within_15pct']} of {s['queued_depth_first']['configs']}, "
+              f"median {s['queued_depth_first']['median']:+.1%}; batch tracing {s['queued_batch']['within_15pct']} of "
+              f"{s['queued_batch']['configs']}, median {s['queued_batch']['median']:+.1%}; same fastest kernel "
+              f"{s['same_fastest_queued']} of {len(s['ranking'])}) |"] if s.get("queued_compared") else []),
            f"| warp execution efficiency within 3 points | {s['wee_within_3pts']} of {s['wee_compared']} |",
            f"| global-load sectors per request within 15% | {s['spr_within_15pct']} of {s['spr_compared']} |",
            f"| limiter verdict (ncu SM vs memory throughput) agrees | {s['limiter_agree']} of {s['limiter_compared']} |",
@@ -1393,10 +1458,15 @@ def report_markdown(measured: dict, ncu: dict, simulated: dict, n_sm=COMPARED_SM
                 "the configuration):", "",
                 adoption_markdown(adoption_rows(measured, ncu, simulated, before, n_sm))]
     if previous is not None:
+        after = ports if ports is not None else simulated
         out += ["", "Before and after adopting the port's ray setup (three IEEE reciprocals in series) and the "
                 "depth-first ports' triangle-pointer reload (`timing_simulated_port_test.json` against "
-                "`timing_simulated.json`):", "",
-                adoption_markdown(adoption_rows(measured, ncu, simulated, previous, n_sm))]
+                f"`{'timing_simulated_ports.json' if ports is not None else 'timing_simulated.json'}`):", "",
+                adoption_markdown(adoption_rows(measured, ncu, after, previous, n_sm))]
+    if ports is not None:
+        out += ["", "Before and after the L1 data stage (`timing_simulated_ports.json` against `timing_simulated.json`; "
+                "the speed by CUDA events, as measured, and over ncu's kernel duration):", "",
+                adoption_markdown(adoption_rows(measured, ncu, simulated, ports, n_sm, queued))]
     if any(r["kernel"] in BATCH for r in cmp["rows"]) and not all(r["kernel"] in BATCH for r in cmp["rows"]):
         # the depth-first kernels alone (batch rows may come from an older simulation: each record says)
         d = compare(measured, ncu, {k: v for k, v in simulated.items() if k.split("@")[0].split("/")[2] not in BATCH},
@@ -1480,7 +1550,8 @@ def main(argv=None) -> int:
     p.add_argument("out")
     p.add_argument("--sms", type=int, default=SIMULATED_SMS)
     p.add_argument("--jobs", type=int, default=2)
-    p.add_argument("--only", nargs="*")
+    p.add_argument("--only", nargs="*", help="configurations whose key contains one of these")
+    p.add_argument("--skip", nargs="*", help="configuration keys (scene/generation/kernel) to leave out")
     p.add_argument("--port-ray-setup", action=argparse.BooleanOptionalAction, default=PORT_RAY_SETUP,
                    help="the ports' 1/d (PORT_RAY_SETUP, the default)")
     p.add_argument("--port-tris-reload", action=argparse.BooleanOptionalAction, default=PORT_TRIS_RELOAD,
@@ -1512,7 +1583,7 @@ def main(argv=None) -> int:
         ncu_parse(a.csv, a.manifest, a.out)
     elif a.cmd == "simulate":
         PORT_RAY_SETUP, PORT_TRIS_RELOAD = a.port_ray_setup, a.port_tris_reload  # the worker processes fork with them
-        simulate(a.measured, a.out, a.sms, a.jobs, a.only)
+        simulate(a.measured, a.out, a.sms, a.jobs, a.only, a.skip)
     elif a.cmd == "adopt-depth-first":
         adopt_depth_first(a.measured, a.ncu, a.new_measured, a.new_ncu, a.note)
     elif a.cmd == "table":

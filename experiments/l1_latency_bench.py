@@ -119,6 +119,55 @@ extern "C" __global__ void chase_sm(const unsigned* __restrict__ table, unsigned
     }
     if (p == 0xffffffffu) sink[0] = p;
 }
+// The data-stage chase: the occupancy chase's L1-resident table, one chain per warp, every active lane
+// loading the same entry (one line, one sector) with a 4-, 8- or 16-B load; only the lanes in lane_mask
+// run the loops, so a request returns (active lanes x width) bytes from one sector.
+template <int WIDTH>
+__device__ __forceinline__ unsigned ld_nc(const unsigned* __restrict__ t, unsigned p)
+{
+    if (WIDTH == 4) {
+        unsigned v;
+        asm volatile("ld.global.nc.u32 %0, [%1];" : "=r"(v) : "l"(t + 4 * p));
+        return v;
+    } else if (WIDTH == 8) {
+        unsigned a, b;
+        asm volatile("ld.global.nc.v2.u32 {%0,%1}, [%2];" : "=r"(a), "=r"(b) : "l"(t + 4 * p));
+        return a ^ b;
+    } else {
+        unsigned a, b, c, d;
+        asm volatile("ld.global.nc.v4.u32 {%0,%1,%2,%3}, [%4];" : "=r"(a), "=r"(b), "=r"(c), "=r"(d) : "l"(t + 4 * p));
+        return a ^ b ^ c ^ d;
+    }
+}
+template <int WIDTH>
+__device__ void chase_data(const unsigned* __restrict__ table, unsigned lane_mask, int iters, unsigned* counters,
+                           long long* spans, unsigned* smids, unsigned* sink)
+{
+    __shared__ unsigned base;
+    unsigned smid;
+    asm volatile("mov.u32 %0, %%smid;" : "=r"(smid));
+    if (threadIdx.x == 0) base = atomicAdd(&counters[smid], blockDim.x >> 5);
+    __syncthreads();
+    const unsigned chain = base + (threadIdx.x >> 5);
+    const bool active = (lane_mask >> (threadIdx.x & 31)) & 1u;
+    unsigned p = ((smid * 37u + chain * 17u) & 127u) * 8u;
+    if (active)
+        for (int i = 0; i < iters; i++) p = ld_nc<WIDTH>(table, p);  // warm-up pass
+    __syncthreads();
+    long long t0 = clock64();
+    if (active)
+        for (int i = 0; i < iters; i++) p = ld_nc<WIDTH>(table, p);
+    __syncthreads();
+    long long t1 = clock64();
+    if (threadIdx.x == 0) {
+        spans[blockIdx.x] = t1 - t0;
+        smids[blockIdx.x] = smid;
+    }
+    if (p == 0xffffffffu) sink[0] = p;
+}
+extern "C" __global__ void chase_data4(const unsigned* t, unsigned m, int n, unsigned* c, long long* o, unsigned* s, unsigned* k) { chase_data<4>(t, m, n, c, o, s, k); }
+extern "C" __global__ void chase_data8(const unsigned* t, unsigned m, int n, unsigned* c, long long* o, unsigned* s, unsigned* k) { chase_data<8>(t, m, n, c, o, s, k); }
+extern "C" __global__ void chase_data16(const unsigned* t, unsigned m, int n, unsigned* c, long long* o, unsigned* s, unsigned* k) { chase_data<16>(t, m, n, c, o, s, k); }
 extern "C" __global__ void chase4_l1(const unsigned* t, const unsigned* s, int n, long long* o, unsigned* m, unsigned* k) { chase<4, false>(t, s, n, o, m, k); }
 extern "C" __global__ void chase4_l2(const unsigned* t, const unsigned* s, int n, long long* o, unsigned* m, unsigned* k) { chase<4, true>(t, s, n, o, m, k); }
 extern "C" __global__ void chase16_l1(const unsigned* t, const unsigned* s, int n, long long* o, unsigned* m, unsigned* k) { chase<16, false>(t, s, n, o, m, k); }
@@ -336,6 +385,61 @@ def measure_sm(out_path: str, repeats: int = 3) -> None:
     os.replace(tmp, out_path)
 
 
+# the data-stage chase (measure-data): load width x active lanes (lane masks), 1 / 32 / 64 warps per SM
+DATA_WIDTHS = (4, 8, 16)
+DATA_MASKS = (0xFFFFFFFF, 0x0000FFFF, 0x000000FF, 0x0000000F, 0x00000001,  # 32 / 16 / 8 / 4 / 1 lanes, in order
+              0x11111111, 0x01010101, 0x55555555)  # 8 lanes, 2 per quarter-warp; 4, 1 per quarter; 16, every other
+DATA_WARPS = (1, 32, 64)
+
+
+def data_key(width: int, mask: int, warps: int) -> str:
+    return f"w{width}_m{mask:08x}_W{warps}"
+
+
+def measure_data(out_path: str, repeats: int = 3) -> None:
+    """Cycles per dependent broadcast load (one sector) by load width and active lanes: whether the
+    L1 returns a request's data at a fixed number of bytes per SM cycle, and at which lane grouping."""
+    import cupy as cp
+
+    dev = cp.cuda.Device()
+    props = cp.cuda.runtime.getDeviceProperties(dev.id)
+    n_sm = props["multiProcessorCount"]
+    mod = cp.RawModule(code=CUDA, options=("-std=c++17",))
+    rd = mod.get_function("stream_read16")
+    res = {"device": props["name"].decode(), "n_sm": n_sm, "clock_khz": props["clockRate"], "iters": SM_ITERS,
+           "table": "hit", "results": {}}
+    sink = cp.zeros(1, cp.uint32)
+    counters = cp.zeros(n_sm + 32, cp.uint32)
+    t = cp.asarray(sm_table_words("hit", 1, 1))
+    rd((n_sm * 8,), (256,), (t, np.uint64(t.nbytes // 16), sink))
+    for width in DATA_WIDTHS:
+        fn = mod.get_function(f"chase_data{width}")
+        for mask in DATA_MASKS:
+            for warps in DATA_WARPS:
+                blocks, threads = sm_shape(warps, n_sm)
+                spans, smids = cp.zeros(blocks, cp.int64), cp.zeros(blocks, cp.uint32)
+                cyc = []
+                for _ in range(repeats):
+                    counters.fill(0)
+                    fn((blocks,), (threads,), (t, np.uint32(mask), np.int32(SM_ITERS), counters, spans, smids, sink))
+                    dev.synchronize()
+                    cyc.append(spans.get() / SM_ITERS)
+                    per_sm = counters.get()[:n_sm]
+                cyc = np.concatenate(cyc)
+                r = res["results"][data_key(width, mask, warps)] = {
+                    "width": width, "lane_mask": mask, "active_lanes": bin(mask).count("1"), "warps_per_sm": warps,
+                    "cycles_per_load_median": float(np.median(cyc)), "cycles_per_load_min": float(cyc.min()),
+                    "cycles_per_load_max": float(cyc.max()),
+                    "warps_on_sm_max": int(per_sm.max()), "warps_on_sm_min": int(per_sm[per_sm > 0].min())}
+                print(f"{data_key(width, mask, warps):20s} {r['cycles_per_load_median']:8.1f} cycles/load "
+                      f"({r['cycles_per_load_median'] / warps:6.2f} per warp; sm warps "
+                      f"{r['warps_on_sm_min']}-{r['warps_on_sm_max']})", flush=True)
+    Path(out_path).parent.mkdir(parents=True, exist_ok=True)
+    tmp = out_path + ".tmp"
+    Path(tmp).write_text(json.dumps(res, indent=1))
+    os.replace(tmp, out_path)
+
+
 # ---------------------------------------------------------------------------------- simulator side
 # nvcc (sm_90) unrolls the chase loop 16 times, with 4-step remainder code (cuobjdump -sass of the kernel)
 UNROLL, REMAINDER_UNROLL = 16, 4
@@ -430,6 +534,9 @@ def simulate_sm_one(preset_name: str, table: str, lines: int, warps: int, iters:
     from simt_sim.device import Device
 
     cfg = preset(preset_name).with_(**overrides)
+    # the GPU's chase_sm runs two 1024-thread blocks per SM at 64 warps (ptxas: under 32 registers); the
+    # builder's program holds more, so the register file is sized for the GPU's occupancy
+    cfg = cfg.with_(registers_per_sm=max(cfg.registers_per_sm, 2048 * chase_sm_program(iters).n_regs))
     dev = Device(cfg)
     words = sm_table_words(table, warps, lines)
     t = dev.upload(words)
@@ -444,6 +551,119 @@ def simulate_sm_one(preset_name: str, table: str, lines: int, warps: int, iters:
     return {"cycles_per_load_median": float(np.median(cyc)), "cycles_per_load_min": float(cyc.min()),
             "cycles_per_load_max": float(cyc.max()), "warps_on_sm_max": int(per_sm.max()),
             "ro_hit_rate": st.hit_rate("ro"), "cycles": int(st.cycles)}
+
+
+def chase_data_program(width: int, iters: int = SM_ITERS):
+    """chase_data in the simulator's ISA: warp w of SM s chases line (37 s + 17 w) mod 128 of the "hit"
+    table; only the lanes in lane_mask run the two passes (each as nvcc unrolls the loop, 16 loads per
+    branch), every one loading the same entry; thread 0 stores the block's timed span."""
+    from simt_sim.builder import KernelBuilder
+
+    if iters % UNROLL:
+        raise ValueError(f"iters must be a multiple of {UNROLL}, got {iters}")
+    b = KernelBuilder(f"chase_data{width}")
+    b.declare_params("table", "lane_mask", "spans")
+    smid, tid = b.s2r("smid"), b.s2r("tid")
+    warp = b.iadd(b.imul(b.s2r("ctaid"), b.shr(b.s2r("ntid"), 5)), b.shr(tid, 5))
+    p = b.shl(b.and_(b.iadd(b.imul(smid, 37), b.imul(warp, 17)), 127), 3)
+    active = b.isetp("ne", b.and_(b.shr(b.param("lane_mask"), b.and_(tid, 31)), 1), 0)
+    table = b.param("table")
+    t0 = None
+    for phase in range(2):
+        if phase == 1:
+            b.barrier()
+            t0 = b.s2r("clock")
+        with b.if_(active):
+            i = b.mov(0)
+            with b.while_(lambda: b.isetp("lt", i, iters)):
+                for _ in range(UNROLL):
+                    with b.scope():
+                        addr = b.imad(b.shl(p, 2), 4, table)
+                        if width == 4:
+                            b.ld("ro", addr, out=p)
+                            continue
+                        v = b.ld("ro", addr, width=width // 4)
+                        if width == 8:
+                            b.xor(v[0], v[1], out=p)
+                        else:
+                            b.xor(b.xor(v[0], v[1]), b.xor(v[2], v[3]), out=p)
+                b.iadd(i, UNROLL, out=i)
+    b.barrier()
+    t1 = b.s2r("clock")
+    with b.if_(b.isetp("eq", tid, 0)):
+        b.st("global", b.imad(b.s2r("ctaid"), 4, b.param("spans")), b.isub(t1, t0))
+    return b.build()
+
+
+def simulate_data_one(preset_name: str, width: int, mask: int, warps: int, iters: int = SM_ITERS,
+                      n_sm: int = 2, **overrides) -> dict:
+    """chase_data on n_sm SMs of the preset with their share of L2 and DRAM bandwidth (the table is
+    L1-resident after the warm-up pass), the register file sized for the GPU's two 1024-thread blocks
+    per SM at 64 warps: median cycles per dependent load over the blocks."""
+    import gpu_timing_correlation as G
+    from simt_sim.device import Device
+
+    cfg = sim_config(preset_name, "l1", **overrides)
+    f = n_sm / 1.0
+    cfg = cfg.with_(n_sm=n_sm, l2_bank_bytes_per_cycle=cfg.l2_bank_bytes_per_cycle * f,
+                    dram_bytes_per_cycle=cfg.dram_bytes_per_cycle * f,
+                    registers_per_sm=max(cfg.registers_per_sm, 2048 * chase_data_program(width, iters).n_regs))
+    dev = Device(cfg)
+    words = sm_table_words("hit", 1, 1)
+    t = dev.upload(words)
+    G._warm_l2(dev, t, words.nbytes)
+    blocks, threads = sm_shape(warps, n_sm)
+    spans = dev.malloc(4 * blocks)
+    dev.launch(chase_data_program(width, iters), blocks, threads, {"table": t, "lane_mask": mask, "spans": spans})
+    cyc = dev.download(spans, blocks).astype(np.int64) / iters
+    return {"cycles_per_load_median": float(np.median(cyc)), "cycles_per_load_min": float(cyc.min()),
+            "cycles_per_load_max": float(cyc.max())}
+
+
+def simulate_data(measured_path: str, out_path: str, preset_name: str | None = None) -> None:
+    """Every measured chase_data configuration (resumes from out_path)."""
+    _simulate_each(measured_path, out_path, preset_name, lambda name, m, iters: simulate_data_one(
+        name, m["width"], m["lane_mask"], m["warps_per_sm"], iters))
+
+
+def _simulate_each(measured_path: str, out_path: str, preset_name: str | None, one) -> None:
+    """one(preset, measured record, iters) for every measured configuration not yet in out_path, each
+    result written as it comes (atomically: an interrupted run resumes)."""
+    measured = json.loads(Path(measured_path).read_text())
+    if preset_name is None:
+        preset_name = "H200" if "H200" in measured["device"] else "H100"
+    out = json.loads(Path(out_path).read_text()) if Path(out_path).exists() else \
+        {"preset": preset_name, "iters": measured["iters"], "n_sm": measured["n_sm"], "results": {}}
+    for k, m in measured["results"].items():
+        if k in out["results"]:
+            continue
+        r = out["results"][k] = one(preset_name, m, measured["iters"])
+        print(f"{k:20s} sim {r['cycles_per_load_median']:8.1f}  gpu {m['cycles_per_load_median']:8.1f}", flush=True)
+        tmp = out_path + ".tmp"
+        Path(tmp).write_text(json.dumps(out, indent=1))
+        os.replace(tmp, out_path)
+
+
+def table_data(measured_path: str, simulated_path: str) -> str:
+    """GPU against simulated cycles per load of chase_data, per width and lane mask."""
+    return _warps_table(measured_path, simulated_path, "| load | active lanes (mask) |", "|---:|---|",
+                        [(f"| {w} B | {bin(mk).count('1')} (0x{mk:08x}) |", lambda n, w=w, mk=mk: data_key(w, mk, n))
+                         for w in DATA_WIDTHS for mk in DATA_MASKS], DATA_WARPS)
+
+
+def _warps_table(measured_path: str, simulated_path: str, head: str, rule: str, rows: list, warps) -> str:
+    """One row per (label, key(warps)), a GPU and a simulated cycles-per-load column per warp count."""
+    m = json.loads(Path(measured_path).read_text())
+    s = json.loads(Path(simulated_path).read_text())
+    out = [head + " " + " | ".join(f"{w} warp{'s' if w > 1 else ''}/SM GPU | sim" for w in warps) + " |",
+           rule + "---:|---:|" * len(warps)]
+    for label, k in rows:
+        cells = []
+        for w in warps:
+            g, v = m["results"].get(k(w)), s["results"].get(k(w))
+            cells += [f"{g['cycles_per_load_median']:.1f}" if g else "-", f"{v['cycles_per_load_median']:.1f}" if v else "-"]
+        out.append(label + " " + " | ".join(cells) + " |")
+    return "\n".join(out)
 
 
 def sim_config(preset_name: str, path: str, **overrides):
@@ -491,37 +711,15 @@ def simulate(measured_path: str, out_path: str, preset_name: str | None = None) 
 
 def simulate_sm(measured_path: str, out_path: str, preset_name: str | None = None) -> None:
     """Every measured chase_sm configuration on the whole simulated card (resumes from out_path)."""
-    measured = json.loads(Path(measured_path).read_text())
-    if preset_name is None:
-        preset_name = "H200" if "H200" in measured["device"] else "H100"
-    out = json.loads(Path(out_path).read_text()) if Path(out_path).exists() else \
-        {"preset": preset_name, "iters": measured["iters"], "n_sm": measured["n_sm"], "results": {}}
-    for k, m in measured["results"].items():
-        if k in out["results"]:
-            continue
-        r = out["results"][k] = simulate_sm_one(preset_name, m["table"], m["lines"], m["warps_per_sm"],
-                                                measured["iters"])
-        print(f"{k:14s} sim {r['cycles_per_load_median']:8.1f}  gpu {m['cycles_per_load_median']:8.1f}", flush=True)
-        tmp = out_path + ".tmp"
-        Path(tmp).write_text(json.dumps(out, indent=1))
-        os.replace(tmp, out_path)
+    _simulate_each(measured_path, out_path, preset_name, lambda name, m, iters: simulate_sm_one(
+        name, m["table"], m["lines"], m["warps_per_sm"], iters))
 
 
 def table_sm(measured_path: str, simulated_path: str) -> str:
     """GPU against simulated cycles per load of chase_sm, per table, lines per request and warps per SM."""
-    m = json.loads(Path(measured_path).read_text())
-    s = json.loads(Path(simulated_path).read_text())
-    rows = ["| table | lines | " + " | ".join(f"{w} warp{'s' if w > 1 else ''}/SM GPU | sim" for w in SM_WARPS)
-            + " |", "|---|---:|" + "---:|---:|" * len(SM_WARPS)]
-    for t in SM_TABLES:
-        for lines in SM_LINES:
-            cells = []
-            for w in SM_WARPS:
-                g, v = m["results"].get(sm_key(t, lines, w)), s["results"].get(sm_key(t, lines, w))
-                cells += [f"{g['cycles_per_load_median']:.1f}" if g else "-",
-                          f"{v['cycles_per_load_median']:.1f}" if v else "-"]
-            rows.append(f"| {t} | {lines} | " + " | ".join(cells) + " |")
-    return "\n".join(rows)
+    return _warps_table(measured_path, simulated_path, "| table | lines |", "|---|---:|",
+                        [(f"| {t} | {k} |", lambda n, t=t, k=k: sm_key(t, k, n)) for t in SM_TABLES for k in SM_LINES],
+                        SM_WARPS)
 
 
 def table(measured_path: str, simulated_path: str) -> str:
@@ -550,11 +748,13 @@ def main(argv=None) -> int:
     p.add_argument("out")
     p = sub.add_parser("measure-sm")
     p.add_argument("out")
-    for name in ("simulate-sm", "table-sm"):
+    p = sub.add_parser("measure-data")
+    p.add_argument("out")
+    for name in ("simulate-sm", "table-sm", "simulate-data", "table-data"):
         p = sub.add_parser(name)
         p.add_argument("measured")
-        p.add_argument("out" if name == "simulate-sm" else "simulated")
-        if name == "simulate-sm":
+        p.add_argument("out" if name.startswith("simulate") else "simulated")
+        if name.startswith("simulate"):
             p.add_argument("--preset")
     p = sub.add_parser("simulate")
     p.add_argument("measured")
@@ -568,10 +768,16 @@ def main(argv=None) -> int:
         measure(a.out)
     elif a.cmd == "measure-sm":
         measure_sm(a.out)
+    elif a.cmd == "measure-data":
+        measure_data(a.out)
     elif a.cmd == "simulate-sm":
         simulate_sm(a.measured, a.out, a.preset)
     elif a.cmd == "table-sm":
         print(table_sm(a.measured, a.simulated))
+    elif a.cmd == "simulate-data":
+        simulate_data(a.measured, a.out, a.preset)
+    elif a.cmd == "table-data":
+        print(table_data(a.measured, a.simulated))
     elif a.cmd == "simulate":
         simulate(a.measured, a.out, a.preset)
     else:

@@ -600,7 +600,10 @@ def inner_step(step):
 MEASURED_KNOBS = {k: getattr(_preset("H100"), k) for k in ("const_latency", "taken_branch_latency",
                                                             "divergent_branch_latency")}
 L2_BEFORE = {"l2_hit_latency": 378, "dram_latency": 376}
-BEFORE_KNOBS = {k: 0 for k in MEASURED_KNOBS} | L2_BEFORE
+# the L1 data stage (measured 2026-12-24, l1_data_measured_h200.json) came after every record of this
+# module: they ran without it
+DATA_STAGE_OFF = {"l1_load_cycles_per_word": 0.0, "l1_vector_load_latency": 0.0, "l1_load_group_latency": 0.0}
+BEFORE_KNOBS = {k: 0 for k in MEASURED_KNOBS} | L2_BEFORE | DATA_STAGE_OFF
 
 
 def port_schedule_whatif(measured: str, lone: str, out: str) -> dict:

@@ -237,6 +237,8 @@ class Device:
             fcfg[K.FC_BAR_LAT] = cfg.barrier_latency
             fcfg[K.FC_LAT_MEM_FUNCTIONAL] = 1.0
             fcfg[K.FC_TAG_CYCLES], fcfg[K.FC_TAG_SPACING] = cfg.l1_tag_cycles_per_line, cfg.l1_tag_line_spacing
+            fcfg[K.FC_DATA_CYCLES], fcfg[K.FC_VEC_LAT] = cfg.l1_load_cycles_per_word, cfg.l1_vector_load_latency
+            fcfg[K.FC_GROUP_LAT] = cfg.l1_load_group_latency
             fcfg[K.FC_LEVEL_HIT + S.LEVEL_L1] = cfg.l1_hit_latency
             fcfg[K.FC_LEVEL_HIT + S.LEVEL_RO] = cfg.l1_hit_latency if cfg.ro_via_l1 else cfg.ro_hit_latency
             fcfg[K.FC_LEVEL_HIT + S.LEVEL_L2] = der["l2_hit"]

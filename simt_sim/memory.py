@@ -32,8 +32,8 @@ MC_MSHR_STALL_EVENTS, MC_ATOMICS, MC_ATOMIC_CONFLICTS, MC_SHARED_REQUESTS, MC_SH
 MC_L1_WRITEBACK, MC_L1_EVICT_ON_WRITE, MC_MSHR_MERGES, MC_L1_TAG_LOOKUPS = 17, 18, 19, 20
 N_MEM_COUNTERS = 21
 # float accumulators in mem_fctr
-MF_DRAM_BUSY, MF_L2_BUSY, MF_MSHR_WAIT, MF_L1_TAG_WAIT = 0, 1, 2, 3
-N_MEM_FCOUNTERS = 4
+MF_DRAM_BUSY, MF_L2_BUSY, MF_MSHR_WAIT, MF_L1_TAG_WAIT, MF_L1_STAGE_BUSY = 0, 1, 2, 3, 4
+N_MEM_FCOUNTERS = 5
 # access counters of each per-SM level: (accesses, hits, misses)
 LEVEL_COUNTERS = ((MC_L1_ACCESS, MC_L1_HIT, MC_L1_MISS), (MC_RO_ACCESS, MC_RO_HIT, MC_RO_MISS))
 assert all(LEVEL_COUNTERS[k] == (3 * k, 3 * k + 1, 3 * k + 2) for k in range(2))
@@ -426,7 +426,8 @@ def memory_op(op, mod, d, a, b, c, imm, g, sm, mask, cycle, icfg, fcfg, ms, warp
     if space == isa.SPACE_SHARED:
         _shared_timing(n_words, is_load, is_store, cycle, icfg, fcfg, scr, mem_ctr)
     else:
-        _global_timing(space, is_load, is_store, n_words, sm, cycle, icfg, fcfg, ms, scr, mem_ctr, mem_fctr, stamp)
+        _global_timing(space, is_load, is_store, n_words, mask, nbytes, sm, cycle, icfg, fcfg, ms, scr, mem_ctr,
+                       mem_fctr, stamp)
     jitter = icfg[K.IC_JITTER_CYCLES]
     if jitter > 0:
         out[0] += _jitter(ms.rng, jitter)
@@ -567,7 +568,8 @@ def coalesce(word_buf, n_words, seg, sector, line_bytes, seg_buf, sec_buf, line_
 
 
 @inline_unit
-def _global_timing(space, is_load, is_store, n_words, sm, cycle, icfg, fcfg, ms, scr, mem_ctr, mem_fctr, stamp):
+def _global_timing(space, is_load, is_store, n_words, mask, nbytes, sm, cycle, icfg, fcfg, ms, scr, mem_ctr, mem_fctr,
+                   stamp):
     """Global, local and read-only accesses: coalesce, then walk each transaction through the
     hierarchy (front level -> L2 -> DRAM); atomics are performed at L2."""
     word_buf = scr.word
@@ -651,7 +653,20 @@ def _global_timing(space, is_load, is_store, n_words, sm, cycle, icfg, fcfg, ms,
             t = l2_request(ms, addr_seg, seg, True, False, t_issue, stamp, icfg, fcfg, mem_ctr, mem_fctr, 0.0)
         done = max(done, t)
     if tag_cycles > 0.0:
-        ms.tag_free[sm] = t_start + n_tag * tag_cycles
+        busy = n_tag * tag_cycles
+        if is_load and fcfg[K.FC_DATA_CYCLES] > 0.0:
+            # the data stage returns one 32-bit word per lane per FC_DATA_CYCLES, whatever the lanes
+            busy = max(busy, (nbytes >> 2) * fcfg[K.FC_DATA_CYCLES])
+            if nbytes > 4:  # a vector load's lanes return in groups of 128 B / nbytes lanes
+                lanes = 128 // nbytes
+                lane_bits = (np.int64(1) << lanes) - 1
+                groups = 0
+                for q in range(32 // lanes):
+                    if (np.int64(mask) >> (q * lanes)) & lane_bits != 0:
+                        groups += 1
+                done += fcfg[K.FC_VEC_LAT] + (groups - 1) * fcfg[K.FC_GROUP_LAT]
+        ms.tag_free[sm] = t_start + busy
+        mem_fctr[MF_L1_STAGE_BUSY] += busy
         mem_ctr[MC_L1_TAG_LOOKUPS] += n_tag
     out[0] = done
 

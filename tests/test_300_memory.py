@@ -340,3 +340,62 @@ def test_315_exact_l1_tag_stage_timing():
     # the Fermi/Kepler presets have no tag stage: nothing looked up, nothing waited
     st, _, _ = launch(load_pattern_kernel(32), inputs={"src": np.zeros(32 * 32, np.uint32)})
     assert st.memory["l1_tag_lookups"] == 0 and st.memory["l1_tag_wait_cycles"] == 0.0
+
+
+def _data_stage_kernel(words):
+    """The active lanes (lane_mask) of each warp load the same `words` words at src twice: a warm-up
+    load, then, after a barrier, the timed one between two clock reads (t1 - t0 = latency + 2)."""
+    b = KernelBuilder(f"data_stage_w{words}")
+    src, out = b.param("src"), b.param("out")
+    lane = b.s2r("laneid")
+    on = b.isetp("ne", b.and_(b.shr(b.param("lane_mask"), lane), 1), 0)
+    v = b.ld("global", src, width=words, guard=on)
+    b.iadd(v if words == 1 else v[0], 0)  # waits for the warm-up load
+    b.barrier()
+    t0 = b.s2r("clock")
+    w = b.ld("global", src, width=words, guard=on)  # issues 1 cycle after t0: an L1 hit
+    b.iadd(w if words == 1 else w[0], 0)
+    t1 = b.s2r("clock")
+    tid = b.s2r("tid")
+    b.st("global", b.imad(tid, 8, out), t0)
+    b.st("global", b.imad(tid, 8, out), t1, offset=4)
+    return b.build()
+
+
+def test_316_exact_l1_data_stage_timing():
+    from simt_sim.config import H100
+
+    def run(words, mask, threads, cfg=H100.with_(n_sm=1)):
+        dev = Device(cfg)
+        src = dev.upload(np.zeros(64, np.uint32))
+        out = dev.malloc(8 * threads)
+        st = dev.launch(_data_stage_kernel(words), 1, threads, {"src": src, "out": out, "lane_mask": mask})
+        t = dev.download(out, 2 * threads, np.int32).reshape(-1, 2)
+        return st, (t[::32, 1] - t[::32, 0]).tolist()  # lane 0 of each warp
+
+    # one warp, every lane on the same word (one line, one sector): a 4-B load is the tag stage's
+    # 1 + 36 (hit) + 1 = 38, as in test_315; the stage is busy 1 cycle per load (1 line, 1 word) and
+    # 2 per store (32 lanes x 8 B apart = 2 lines): 2 x 1 + 2 x 2 = 6
+    st, dt = run(1, 0xFFFFFFFF, 32)
+    assert dt == [38] and st.memory["l1_stage_busy_cycles"] == 6.0
+    # 16 B: the data arrive 4 (vector) + 2 per further quarter-warp with an active lane later:
+    # 4 quarters 38 + 4 + 3 x 2 = 48; the loads hold the stage 4 cycles each (4 words): 2 x 4 + 4 = 12
+    st, dt = run(4, 0xFFFFFFFF, 32)
+    assert dt == [48] and st.memory["l1_stage_busy_cycles"] == 12.0
+    assert run(4, 0x000000FF, 32)[1] == [38 + 4]  # lanes 0-7: one quarter
+    assert run(4, 0x0000FFFF, 32)[1] == [38 + 4 + 2]  # two quarters
+    assert run(4, 0x01010101, 32)[1] == [38 + 4 + 3 * 2]  # one lane in each quarter: four
+    # 8 B: groups of 16 lanes (half-warps); 2 words per load: 2 x 2 + 4 = 8
+    st, dt = run(2, 0xFFFFFFFF, 32)
+    assert dt == [38 + 4 + 2] and st.memory["l1_stage_busy_cycles"] == 8.0
+    assert run(2, 0x0000FFFF, 32)[1] == [38 + 4]
+    # two warps on two schedulers issue their loads in the same cycle: warp 1's waits for warp 0's
+    # 4 cycles at the warm-up and at the timed load (8 wait cycles); one active lane costs the same 4
+    st, dt = run(4, 0xFFFFFFFF, 64)
+    assert dt == [48, 52] and st.memory["l1_tag_wait_cycles"] == 8.0
+    assert run(4, 0x00000001, 64)[1] == [42, 46]
+    # without the data stage a 16-B load times as a 4-B one, the tag stage's one line: 38, 39
+    assert run(4, 0xFFFFFFFF, 64, H100.with_(n_sm=1, l1_load_cycles_per_word=0.0, l1_vector_load_latency=0.0,
+                                             l1_load_group_latency=0.0))[1] == [38, 39]
+    with pytest.raises(ConfigError, match="needs the L1 tag stage"):
+        GTX590.with_(l1_load_cycles_per_word=1.0)

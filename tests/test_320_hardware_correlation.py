@@ -177,7 +177,7 @@ def test_326_divergent_load_latency_in_the_h100_model():
     assert 1020 <= cycles(32, 32) <= 1026
     # without the tag stage (Fermi/Kepler presets have none) the schedulers' LSUs bound it: 8 warps
     # per scheduler x 32 sectors = 256 cycles per round
-    assert 256 <= cycles(32, 32, l1_tag_cycles_per_line=0.0) <= 264
+    assert 256 <= cycles(32, 32, l1_tag_cycles_per_line=0.0, l1_load_cycles_per_word=0.0) <= 264
     # 32 warps of 1-line requests: neither issue (8 warps x (2 + 2 / 16) instructions = 17 cycles per
     # round) nor the tag stage (32 lines: 32 cycles) reaches the one warp's 40-cycle chain, so about
     # 41 under either policy (with a branch per load, as the simulated loop had before it was unrolled
@@ -312,21 +312,22 @@ def test_320_l2_latency_under_load():
 
 
 def test_325_the_occupancy_chase_simulated():
-    """l1_latency_bench.py's occupancy chase (chase_sm) on the whole simulated H200 (the device run is
-    still to come): each warp takes its slot from its SM's counter (atom.add through shared memory), each
-    lane group its own chain. From the L2-resident "miss" table one warp's dependent 16-B loads take the
-    L2 round trip (284) plus the loop's shl / imad before and two xor levels after each load (4 cycles
-    each): 300 and a few cycles of the tag stage and queues; from the L1-resident "hit" table, 8 warps of
-    one-line requests take about the L1 hit latency (36) plus the same 16 (and the tag stage's share).
-    The "miss" table refuses chain counts whose two passes would revisit a line of the SM."""
+    """l1_latency_bench.py's occupancy chase (chase_sm) on the whole simulated H200: each warp takes its
+    slot from its SM's counter (atom.add through shared memory), each lane group its own chain. From the
+    L2-resident "miss" table one warp's dependent 16-B loads take the L2 round trip (284) plus the loop's
+    shl / imad before and two xor levels after each load (4 cycles each) plus the data stage's vector
+    latency (4 + 3 quarter-warps x 2 = 10): 310 and a few cycles of the tag stage and queues (the GPU:
+    307.4); from the L1-resident "hit" table, 8 warps of one-line requests take about the L1 hit latency
+    (36) plus the same 16 + 10 (and the stage's share; the GPU: 76.4). The "miss" table refuses chain
+    counts whose two passes would revisit a line of the SM."""
     import sys
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
     import l1_latency_bench as LB
 
     miss = LB.simulate_sm_one("H200", "miss", 1, 1, iters=64)
-    assert miss["ro_hit_rate"] == 0.0 and 300 <= miss["cycles_per_load_median"] <= 306
+    assert miss["ro_hit_rate"] == 0.0 and 310 <= miss["cycles_per_load_median"] <= 316
     hit = LB.simulate_sm_one("H200", "hit", 1, 8, iters=128)  # 128 warm-up loads cover the 128 lines
-    assert hit["warps_on_sm_max"] == 8 and 52 <= hit["cycles_per_load_median"] <= 60
+    assert hit["warps_on_sm_max"] == 8 and 62 <= hit["cycles_per_load_median"] <= 70
     assert hit["ro_hit_rate"] > 0.45  # the timed pass hits, the warm-up pass fills
     with pytest.raises(ValueError, match="revisit"):
         LB.sm_table_words("miss", 128, 4)  # 512 chains x 2 x 256 loads > 131072 lines

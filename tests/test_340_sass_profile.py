@@ -321,14 +321,14 @@ def test_353_the_simulated_side_is_reproduced(name, port_schedule):
     """The simulator's per-instruction warp cycles of the lone warp, run again, equal the committed ones:
     the diagnosis' (the study's step on the H100 preset before it had the measured knobs and the
     footprint chase's L2 latency: BEFORE_KNOBS) and the adopted model's (the port's step and triangle
-    test, the preset as it is)."""
+    test, the preset as it was then: without the L1 data stage, DATA_STAGE_OFF)."""
     from simt_sim.config import preset
     from traversal_programs import depth_first as DF
 
     lone = json.loads((RESULTS / name).read_text())
     meas = json.loads((RESULTS / "occupancy_measured.json").read_text())
     c = "sibenik/1/persistent@1x32"
-    cfg = preset("H100").with_(n_sm=1, **({} if port_schedule else OS.BEFORE_KNOBS))
+    cfg = preset("H100").with_(n_sm=1, **(OS.DATA_STAGE_OFF if port_schedule else OS.BEFORE_KNOBS))
     st, _ = OS._lone_warp_launch(c, meas["single"][c], cfg, port_schedule=port_schedule,
                                  port_triangle_test=port_schedule)
     assert lone.get("port_triangle_test", False) is port_schedule

@@ -54,7 +54,21 @@ extern "C" __global__ void spin(long long cycles, long long* c_start, long long*
         pad[0] = s;  // the shared allocation stays
     }
 }
+// the kernel boundary (measure-boundary): a one-block spin to queue behind, and a kernel whose blocks
+// exit at once
+extern "C" __global__ void spin_one(long long cycles)
+{
+    long long c0 = clock64();
+    while (clock64() - c0 < cycles) { }
+}
+extern "C" __global__ void exit_at_once(int* sink)
+{
+    if (sink[0] == 12345) sink[1] = threadIdx.x;  // never true: a load, no store
+}
 """
+BOUNDARY_GRIDS = (1, 132, 1584, 12288)  # blocks of THREADS threads: one, one per SM, 12 per SM, a traversal launch
+BOUNDARY_COUNTS = (1, 2, 4, 8, 16, 32)  # back-to-back launches
+BOUNDARY_SPIN = 400_000  # SM cycles (~200 us at 1980 MHz): covers the host's launch of 32 kernels
 
 
 def analyse(c_start, c_end, g_start, g_end, smid, resident: int, event_ms: float) -> dict:
@@ -123,6 +137,45 @@ def measure(out_path: str) -> None:
     os.replace(tmp, out_path)
 
 
+def measure_boundary(out_path: str, repeats: int = 7) -> None:
+    """The GPU's cost of a kernel boundary: n back-to-back launches of a kernel whose blocks exit at
+    once, queued in one stream behind a one-block spin so that the host's launch latency is hidden;
+    the event span after the spin over n (median of repeats) and its slope by least squares, per grid."""
+    import cupy as cp
+
+    props = cp.cuda.runtime.getDeviceProperties(0)
+    mod = cp.RawModule(code=CUDA)
+    spin, empty = mod.get_function("spin_one"), mod.get_function("exit_at_once")
+    sink = cp.zeros(2, cp.int32)
+    res = {"device": props["name"].decode(), "n_sm": props["multiProcessorCount"], "clock_khz": props["clockRate"],
+           "threads": THREADS, "spin_cycles": BOUNDARY_SPIN, "repeats": repeats, "results": {}}
+    for grid in BOUNDARY_GRIDS:
+        spans = {}
+        for n in BOUNDARY_COUNTS:
+            ms = []
+            for rep in range(repeats + 1):  # the first warms up
+                a, b = cp.cuda.Event(), cp.cuda.Event()
+                spin((1,), (32,), (np.int64(BOUNDARY_SPIN),))
+                a.record()
+                for _ in range(n):
+                    empty((grid,), (THREADS,), (sink,))
+                b.record()
+                b.synchronize()
+                if rep:
+                    ms.append(cp.cuda.get_elapsed_time(a, b))
+            spans[n] = float(np.median(ms)) * 1e3
+        x = np.array(BOUNDARY_COUNTS, float)
+        y = np.array([spans[n] for n in BOUNDARY_COUNTS])
+        slope, intercept = np.polyfit(x, y, 1)
+        res["results"][f"grid{grid}"] = {"grid": grid, "span_us": {str(n): v for n, v in spans.items()},
+                                         "us_per_launch": float(slope), "intercept_us": float(intercept)}
+        print(f"grid {grid:6d}: {slope:.3f} us per launch (intercept {intercept:.3f} us); spans "
+              + ", ".join(f"{n}: {v:.2f}" for n, v in spans.items()), flush=True)
+    tmp = out_path + ".tmp"
+    Path(tmp).write_text(json.dumps(res, indent=1))
+    os.replace(tmp, out_path)
+
+
 # ---------------------------------------------------------------------------------- simulator side
 def spin_program(shared_bytes: int):
     """The CUDA kernel in the simulator's ISA: barrier, clock, spin, barrier, clock; lane 0 of warp
@@ -176,9 +229,13 @@ def main(argv=None) -> int:
     sub = ap.add_subparsers(dest="cmd", required=True)
     p = sub.add_parser("measure")
     p.add_argument("out")
+    p = sub.add_parser("measure-boundary", help="the cost of a kernel boundary, back-to-back launches queued")
+    p.add_argument("out")
     a = ap.parse_args(argv)
     if a.cmd == "measure":
         measure(a.out)
+    elif a.cmd == "measure-boundary":
+        measure_boundary(a.out)
     return 0
 
 

@@ -1097,13 +1097,13 @@ def pearson(x, y) -> float:
 
 def queued_speed(m: dict, q: dict | None) -> dict:
     """The measured speed without the host's launch latency: `measure-queued` timed every configuration
-    on one card both as `measure` does (isolated) and behind a spin kernel (queued); its queued /
-    isolated ratio applied to this record's isolated speed (a card-independent host cost, as the
-    launch latency is), and that card's own speeds."""
+    on one card both as `measure` does (isolated) and behind a spin kernel (queued); the time it saved
+    per ray (a host cost per launch, the same on either card) taken from this record's time per ray,
+    and that card's own speeds."""
     if not q or not q.get("validated"):
         return {}
     iso, que = q["isolated"]["mrays_per_s"], q["queued"]["mrays_per_s"]
-    return {"mrays_per_s_queued": m["mrays_per_s"] * que / iso, "queued_gain": que / iso,
+    return {"mrays_per_s_queued": 1.0 / (1.0 / m["mrays_per_s"] - (1.0 / iso - 1.0 / que)), "queued_gain": que / iso,
             "queued_card_isolated": iso, "queued_card_queued": que}
 
 
@@ -1211,6 +1211,7 @@ def compare(measured: dict, ncu: dict, simulated: dict, n_sm=COMPARED_SMS, queue
                 fm = max(rs, key=lambda r: r["measured"]["mrays_per_s_queued"])["kernel"]
                 qrank[sg] = fm == max(rs, key=lambda r: r["simulated"]["mrays_per_s"])["kernel"]
             summary["same_fastest_queued"] = sum(qrank.values())
+            summary["queued_scene_generations"] = len(qrank)
             for fam, ks in (("depth_first", set(DF_KERNELS)), ("batch", set(BATCH))):
                 e = [r["speed_error_queued"] for r in qe if r["kernel"] in ks]
                 if e:
@@ -1332,7 +1333,7 @@ def adoption_markdown(rows: list[dict]) -> str:
         if queued:
             q = (f" {b['queued_within_15pct']} / {a['queued_within_15pct']} of {a['queued_compared']} | "
                  f"{b['median_error_queued']:+.1%} / {a['median_error_queued']:+.1%} |") \
-                if "queued_compared" in a else " - | - |"
+                if "queued_compared" in a and "queued_compared" in b else " - | - |"
         lines.append(f"| {r['group']} | {b['within_15pct']} / {a['within_15pct']} of {a['configs']} | "
                      f"{b['median_error']:+.1%} / {a['median_error']:+.1%} | {kt} |" + q)
     return "\n".join(lines)
@@ -1429,10 +1430,11 @@ def report_markdown(measured: dict, ncu: dict, simulated: dict, n_sm=COMPARED_SM
               f"{queued['device']}: its queued / isolated speed, {s['queued_gain_range'][0]:.3f}-"
               f"{s['queued_gain_range'][1]:.3f}, median {s['queued_gain_median']:.3f}, applied to the measured speed) | "
               f"**{s['within_15pct_queued']} of {s['queued_compared']}** (median {s['median_speed_error_queued']:+.1%}; "
-              f"depth-first {s['queued_depth_first']['within_15pct']} of {s['queued_depth_first']['configs']}, "
-              f"median {s['queued_depth_first']['median']:+.1%}; batch tracing {s['queued_batch']['within_15pct']} of "
-              f"{s['queued_batch']['configs']}, median {s['queued_batch']['median']:+.1%}; same fastest kernel "
-              f"{s['same_fastest_queued']} of {len(s['ranking'])}) |"] if s.get("queued_compared") else []),
+              + "".join(f"{name} {s[f]['within_15pct']} of {s[f]['configs']}, median {s[f]['median']:+.1%}; "
+                        for name, f in (("depth-first", "queued_depth_first"), ("batch tracing", "queued_batch"))
+                        if f in s)
+              + f"same fastest kernel {s['same_fastest_queued']} of {s['queued_scene_generations']}) |"]
+             if s.get("queued_compared") else []),
            f"| warp execution efficiency within 3 points | {s['wee_within_3pts']} of {s['wee_compared']} |",
            f"| global-load sectors per request within 15% | {s['spr_within_15pct']} of {s['spr_compared']} |",
            f"| limiter verdict (ncu SM vs memory throughput) agrees | {s['limiter_agree']} of {s['limiter_compared']} |",

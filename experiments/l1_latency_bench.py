@@ -525,6 +525,13 @@ def chase_sm_program(iters: int = SM_ITERS):
     return b.build()
 
 
+def _regs_for_64_warps(cfg, prog) -> int:
+    """The register file that holds 64 warps of prog (two 1024-thread blocks), allocated per warp in
+    `register_alloc_unit`s as the occupancy calculator does."""
+    unit = cfg.register_alloc_unit
+    return 64 * (-(-prog.n_regs * 32 // unit) * unit)
+
+
 def simulate_sm_one(preset_name: str, table: str, lines: int, warps: int, iters: int = SM_ITERS,
                     **overrides) -> dict:
     """chase_sm on the whole simulated card (every SM, the full L2 and DRAM bandwidth), the table
@@ -536,7 +543,7 @@ def simulate_sm_one(preset_name: str, table: str, lines: int, warps: int, iters:
     cfg = preset(preset_name).with_(**overrides)
     # the GPU's chase_sm runs two 1024-thread blocks per SM at 64 warps (ptxas: under 32 registers); the
     # builder's program holds more, so the register file is sized for the GPU's occupancy
-    cfg = cfg.with_(registers_per_sm=max(cfg.registers_per_sm, 2048 * chase_sm_program(iters).n_regs))
+    cfg = cfg.with_(registers_per_sm=max(cfg.registers_per_sm, _regs_for_64_warps(cfg, chase_sm_program(iters))))
     dev = Device(cfg)
     words = sm_table_words(table, warps, lines)
     t = dev.upload(words)
@@ -554,8 +561,8 @@ def simulate_sm_one(preset_name: str, table: str, lines: int, warps: int, iters:
 
 
 def chase_data_program(width: int, iters: int = SM_ITERS):
-    """chase_data in the simulator's ISA: warp w of SM s chases line (37 s + 17 w) mod 128 of the "hit"
-    table; only the lanes in lane_mask run the two passes (each as nvcc unrolls the loop, 16 loads per
+    """chase_data in the simulator's ISA: global warp w on SM s chases line (37 s + 17 w) mod 128 of the
+    "hit" table (the GPU numbers warps per SM from a counter: other lines of the same L1-resident table); only the lanes in lane_mask run the two passes (each as nvcc unrolls the loop, 16 loads per
     branch), every one loading the same entry; thread 0 stores the block's timed span."""
     from simt_sim.builder import KernelBuilder
 
@@ -607,7 +614,7 @@ def simulate_data_one(preset_name: str, width: int, mask: int, warps: int, iters
     f = n_sm / 1.0
     cfg = cfg.with_(n_sm=n_sm, l2_bank_bytes_per_cycle=cfg.l2_bank_bytes_per_cycle * f,
                     dram_bytes_per_cycle=cfg.dram_bytes_per_cycle * f,
-                    registers_per_sm=max(cfg.registers_per_sm, 2048 * chase_data_program(width, iters).n_regs))
+                    registers_per_sm=max(cfg.registers_per_sm, _regs_for_64_warps(cfg, chase_data_program(width, iters))))
     dev = Device(cfg)
     words = sm_table_words("hit", 1, 1)
     t = dev.upload(words)
@@ -722,6 +729,23 @@ def table_sm(measured_path: str, simulated_path: str) -> str:
                         SM_WARPS)
 
 
+DATA_DOC = ("<!-- l1-data:begin -->", "<!-- l1-data:end -->")
+SM_DOC = ("<!-- l1-occupancy:begin -->", "<!-- l1-occupancy:end -->")
+RESULTS = Path(__file__).resolve().parents[1] / "results" / "h100"
+DATA_FILES = (RESULTS / "l1_data_measured_h200.json", RESULTS / "l1_data_simulated_h200.json")
+SM_FILES = (RESULTS / "l1_occupancy_measured_h200.json", RESULTS / "l1_occupancy_simulated_h200.json")
+
+
+def write_docs() -> None:
+    """The data-stage and occupancy-chase tables of docs/hardware_correlation.md, from the committed JSON."""
+    import gpu_timing_correlation as G
+
+    doc = RESULTS.parents[1] / "docs" / "hardware_correlation.md"
+    G.write_doc_block(doc, *DATA_DOC, table_data(*DATA_FILES))
+    G.write_doc_block(doc, *SM_DOC, table_sm(*SM_FILES))
+    print(f"rewrote {doc}")
+
+
 def table(measured_path: str, simulated_path: str) -> str:
     m = json.loads(Path(measured_path).read_text())
     s = json.loads(Path(simulated_path).read_text())
@@ -763,6 +787,7 @@ def main(argv=None) -> int:
     p = sub.add_parser("table")
     p.add_argument("measured")
     p.add_argument("simulated")
+    sub.add_parser("docs", help="rewrite the data-stage and occupancy tables of docs/hardware_correlation.md")
     a = ap.parse_args(argv)
     if a.cmd == "measure":
         measure(a.out)
@@ -780,6 +805,8 @@ def main(argv=None) -> int:
         print(table_data(a.measured, a.simulated))
     elif a.cmd == "simulate":
         simulate(a.measured, a.out, a.preset)
+    elif a.cmd == "docs":
+        write_docs()
     else:
         print(table(a.measured, a.simulated))
     return 0

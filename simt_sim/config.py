@@ -169,9 +169,9 @@ class GPUConfig:
     # The L1 data stage (Hopper), beside the tag stage and busy with it: a global / local / read-only load
     # returns one 32-bit word per lane per `l1_load_cycles_per_word` SM cycles, whatever its active lanes
     # or lines (a 16-B load: 4 words), so a request holds the stage for max(its tag lines, its data) cycles;
-    # a vector (8- / 16-B) load's data arrive `l1_vector_load_latency` cycles later than a 32-bit one's,
-    # and `l1_load_group_latency` later for each further group of 128 B / width lanes with an active lane
-    # (0: not modelled).
+    # a vector (8- / 16-B) load's data (hit or miss) arrive `l1_vector_load_latency` cycles later than a
+    # 32-bit one's, and `l1_load_group_latency` later for each further group of 128 B / width lanes with
+    # an active lane (0: not modelled).
     l1_load_cycles_per_word: float = 0.0
     l1_vector_load_latency: float = 0.0
     l1_load_group_latency: float = 0.0
@@ -220,8 +220,9 @@ class GPUConfig:
              "sector_bytes must be a power of two no larger than the lines")
         need(_pow2(self.l1_tag_line_bytes) and self.l1_tag_line_bytes >= self.sector_bytes,
              "l1_tag_line_bytes must be a power of two no smaller than sector_bytes")
-        need(self.l1_load_cycles_per_word == 0 or self.l1_tag_cycles_per_line > 0,
-             "l1_load_cycles_per_word needs the L1 tag stage (l1_tag_cycles_per_line > 0): the data stage is its partner")
+        need((self.l1_load_cycles_per_word == 0 and self.l1_vector_load_latency == 0 and self.l1_load_group_latency == 0)
+             or self.l1_tag_cycles_per_line > 0, "l1_load_cycles_per_word, l1_vector_load_latency and "
+             "l1_load_group_latency need the L1 tag stage (l1_tag_cycles_per_line > 0): the data stage is its partner")
         need(self.shared_banks in (16, 32), "shared_banks must be 16 or 32")
         need(self.two_level_active >= 1, "two_level_active must be >= 1")
         need(_pow2(self.dram_interleave) and self.dram_interleave >= self.l2_line, "dram_interleave: power of two >= l2_line")
@@ -369,9 +370,9 @@ H100 = GPUConfig(
     # alone took 39.8 + 2.28 (k - 1) cycles (1 -> 32 lines: 39.8 -> 110.5).
     l1_tag_line_bytes=128, l1_tag_cycles_per_line=1.0, l1_tag_line_spacing=2.28,
     # L1 data stage: measured on the device machine's H200 by experiments/l1_latency_bench.py measure-data
-    # (results/h100/l1_data_measured_h200.json): with 32 or 64 warps per SM each chasing its own chain
-    # through an L1-resident table, every active lane loading the same entry (one line, one sector), a
-    # request took 0.97 / 1.90 / 4.03 SM cycles for 4- / 8- / 16-B loads with 1, 4, 8, 16 or 32 active lanes
+    # (results/h100/l1_data_measured_h200.json): with 64 warps per SM each chasing its own chain through
+    # an L1-resident table, every active lane loading the same entry (one line, one sector), a request
+    # took 0.97 / 1.90 / 4.03 SM cycles for 4- / 8- / 16-B loads with 1, 4, 8, 16 or 32 active lanes
     # alike (16-B broadcasts: 64 warps x 4.0 = 258 cycles per load where the tag stage alone gives 72). One
     # warp: a 16-B load whose lanes lie in one quarter-warp 58.7 cycles, two 60.7, four 64.6; an 8-B load in
     # one half-warp 54.6, both 56.6; the 4-B load 46.7 (one and two LOP3s more: 4 cycles each).

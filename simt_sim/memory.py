@@ -654,8 +654,9 @@ def _global_timing(space, is_load, is_store, n_words, mask, nbytes, sm, cycle, i
         done = max(done, t)
     if tag_cycles > 0.0:
         busy = n_tag * tag_cycles
-        if is_load and fcfg[K.FC_DATA_CYCLES] > 0.0:
-            # the data stage returns one 32-bit word per lane per FC_DATA_CYCLES, whatever the lanes
+        if is_load:
+            # the data stage returns one 32-bit word per lane per FC_DATA_CYCLES (0: not modelled),
+            # whatever the lanes
             busy = max(busy, (nbytes >> 2) * fcfg[K.FC_DATA_CYCLES])
             if nbytes > 4:  # a vector load's lanes return in groups of 128 B / nbytes lanes
                 lanes = 128 // nbytes

@@ -397,5 +397,12 @@ def test_316_exact_l1_data_stage_timing():
     # without the data stage a 16-B load times as a 4-B one, the tag stage's one line: 38, 39
     assert run(4, 0xFFFFFFFF, 64, H100.with_(n_sm=1, l1_load_cycles_per_word=0.0, l1_vector_load_latency=0.0,
                                              l1_load_group_latency=0.0))[1] == [38, 39]
-    with pytest.raises(ConfigError, match="needs the L1 tag stage"):
-        GTX590.with_(l1_load_cycles_per_word=1.0)
+    # a 16-B store of every lane to one line holds the stage for its one tag line, not 4 words
+    b = KernelBuilder("store16")
+    b.st("global", b.param("dst"), b.vreg(4))
+    dev = Device(H100.with_(n_sm=1))
+    st = dev.launch(b.build(), 1, 32, {"dst": dev.malloc(16)})
+    assert st.memory["l1_stage_busy_cycles"] == 1.0 and st.memory["l1_tag_lookups"] == 1
+    for knob in ("l1_load_cycles_per_word", "l1_vector_load_latency", "l1_load_group_latency"):
+        with pytest.raises(ConfigError, match="need the L1 tag stage"):
+            GTX590.with_(**{knob: 1.0})

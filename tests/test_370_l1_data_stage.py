@@ -1,0 +1,101 @@
+"""The L1 data stage (issue 12, 2026-12-24): what the device machine's H200 measured
+(experiments/l1_latency_bench.py measure-data and measure-sm, committed JSON), that the Hopper
+presets' data stage reproduces it (simulate-data / simulate-sm, committed JSON, one record run
+again here), and that the docs tables are what the files give."""
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "results" / "h100"
+sys.path.insert(0, str(ROOT / "experiments"))
+import l1_latency_bench as LB  # noqa: E402
+
+
+def _load(name):
+    return json.loads((RESULTS / name).read_text())
+
+
+def _cyc(results, key):
+    return results[key]["cycles_per_load_median"]
+
+
+def test_371_the_gpu_returns_a_word_per_lane_per_cycle_whatever_the_lanes():
+    m = _load("l1_data_measured_h200.json")
+    assert m["device"] == "NVIDIA H200" and m["n_sm"] == 132 and m["iters"] == 256
+    r = m["results"]
+    assert len(r) == len(LB.DATA_WIDTHS) * len(LB.DATA_MASKS) * len(LB.DATA_WARPS)
+    for key, v in r.items():  # every launch had the warps per SM it asked for
+        assert v["warps_on_sm_min"] == v["warps_on_sm_max"] == v["warps_per_sm"], key
+    # 64 warps per SM, one sector per request: cycles per request = width / 4 for every lane mask,
+    # 1 active lane or 32 (4-B loads: issue-bound at about one per cycle)
+    for width, per_request in ((4, 0.97), (8, 1.90), (16, 4.02)):
+        got = [_cyc(r, LB.data_key(width, mask, 64)) / 64 for mask in LB.DATA_MASKS]
+        assert max(got) - min(got) < 0.03 and got[0] == pytest.approx(per_request, abs=0.02)
+    # one warp: a 16-B load's latency grows 2 cycles per further quarter-warp with an active lane
+    # (lanes 0-7 / 0-15 / all four quarters), an 8-B one's per further half-warp
+    w1 = {(w, mk): _cyc(r, LB.data_key(w, mk, 1)) for w in LB.DATA_WIDTHS for mk in LB.DATA_MASKS}
+    assert w1[16, 0x000000FF] == pytest.approx(58.7, abs=0.05)
+    assert w1[16, 0x0000FFFF] - w1[16, 0x000000FF] == pytest.approx(2.0, abs=0.1)
+    assert w1[16, 0xFFFFFFFF] - w1[16, 0x000000FF] == pytest.approx(6.0, abs=0.1)
+    assert w1[16, 0x01010101] == pytest.approx(w1[16, 0xFFFFFFFF], abs=0.1)  # one lane per quarter: four
+    assert w1[8, 0xFFFFFFFF] - w1[8, 0x0000FFFF] == pytest.approx(2.0, abs=0.1)
+    # 4-B loads: one group whatever the mask
+    assert max(w1[4, mk] for mk in LB.DATA_MASKS) - min(w1[4, mk] for mk in LB.DATA_MASKS) < 0.2
+
+
+def test_372_the_data_stage_reproduces_the_chase():
+    m, s = (json.loads(f.read_text()) for f in LB.DATA_FILES)
+    assert s["preset"] == "H200" and s["results"].keys() == m["results"].keys()
+    mr, sr = m["results"], s["results"]
+    # 8- and 16-B loads: within 4% at one warp and at 64 warps per SM (the stage's rate; 8-B at 64
+    # warps within 6%: 128 against 122), and the 16-B ones within 2% at 32 as well
+    for w in (8, 16):
+        for mk in LB.DATA_MASKS:
+            for n in (1, 64):
+                k = LB.data_key(w, mk, n)
+                assert _cyc(sr, k) == pytest.approx(_cyc(mr, k), rel=0.06 if (w, n) == (8, 64) else 0.04), k
+            k = LB.data_key(16, mk, 32)
+            assert _cyc(sr, k) == pytest.approx(_cyc(mr, k), rel=0.02), k
+    # what the model does not reproduce: the GPU queues 4-B loads (one group, one word) more at 32-64
+    # warps per SM, 59-62 cycles against 46-48 (GTO runs the first block's warps ahead of the second's;
+    # the GPU interleaves them), and 8-B ones at 32 warps (74-76 against 65.5)
+    assert all(_cyc(sr, LB.data_key(4, mk, 64)) < 0.8 * _cyc(mr, LB.data_key(4, mk, 64)) for mk in LB.DATA_MASKS)
+    # one record run again: a 16-B load of lanes 0-7, one warp (iters as committed)
+    again = LB.simulate_data_one(s["preset"], 16, 0x000000FF, 1, s["iters"])
+    assert again == sr[LB.data_key(16, 0x000000FF, 1)]
+
+
+def test_373_the_occupancy_chase_on_the_whole_card():
+    m, s = (json.loads(f.read_text()) for f in LB.SM_FILES)
+    assert m["device"] == "NVIDIA H200" and s["preset"] == "H200" and s["results"].keys() == m["results"].keys()
+    mr, sr = m["results"], s["results"]
+    # from L1 (the "hit" table), 16-B broadcasts: 4.0 SM cycles per request at 32 and 64 warps per SM
+    # on the GPU for k = 1, 2 and 4 lines alike, and in the model (the tag stage alone gave 72 for
+    # k = 1, 2: 64 warps x 1-2 lines)
+    for k in LB.SM_LINES:
+        for n in (32, 64):
+            key = LB.sm_key("hit", k, n)
+            assert _cyc(mr, key) / n == pytest.approx(4.1 if n == 32 else 4.04, abs=0.05), key
+            assert _cyc(sr, key) == pytest.approx(_cyc(mr, key), rel=0.03), key
+    # from L2 (the "miss" table): 307-335 cycles per load up to 32 warps on the GPU (415 at 64 warps of
+    # 4 lines), the model within 5% where k lines x warps <= 64 per SM; beyond, its L2 banks queue: a
+    # request's groups read one sector of consecutive 128-B lines, and bank = 32-B line mod 60 puts
+    # 128-B-strided sectors on 15 of the H200 preset's 60 banks (the GPU hashes addresses to its L2
+    # slices), so 2 x 64 and 4 x 32 lines take 475 cycles, 4 x 64 948 (GPU 334-415)
+    for key, v in mr.items():
+        if v["table"] == "miss" and v["lines"] * v["warps_per_sm"] <= 64:
+            assert _cyc(sr, key) == pytest.approx(_cyc(mr, key), rel=0.05), key
+    assert _cyc(sr, LB.sm_key("miss", 4, 32)) > 1.3 * _cyc(mr, LB.sm_key("miss", 4, 32))
+    assert _cyc(sr, LB.sm_key("miss", 4, 64)) > 2.0 * _cyc(mr, LB.sm_key("miss", 4, 64))
+
+
+def test_374_docs_tables_are_the_files():
+    text = (ROOT / "docs" / "hardware_correlation.md").read_text()
+
+    def block(begin, end):
+        return text.split(begin)[1].split(end)[0].strip()
+    assert block(*LB.DATA_DOC) == LB.table_data(*LB.DATA_FILES).strip()
+    assert block(*LB.SM_DOC) == LB.table_sm(*LB.SM_FILES).strip()

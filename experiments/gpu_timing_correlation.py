@@ -1427,8 +1427,9 @@ def report_markdown(measured: dict, ncu: dict, simulated: dict, n_sm=COMPARED_SM
            f"| same fastest kernel per generation | {sum(v['same_fastest'] for v in s['ranking'].values())} of "
            f"{len(s['ranking'])} scene-generations |",
            *([f"| Mrays/s within 15% of the speed without the host's launch latency (`measure-queued` on the "
-              f"{queued['device']}: its queued / isolated speed, {s['queued_gain_range'][0]:.3f}-"
-              f"{s['queued_gain_range'][1]:.3f}, median {s['queued_gain_median']:.3f}, applied to the measured speed) | "
+              f"{queued['device']}: the time per ray that queuing behind a spin kernel saved there, queued / isolated "
+              f"speed {s['queued_gain_range'][0]:.3f}-{s['queued_gain_range'][1]:.3f}, median "
+              f"{s['queued_gain_median']:.3f}, taken from the measured time per ray) | "
               f"**{s['within_15pct_queued']} of {s['queued_compared']}** (median {s['median_speed_error_queued']:+.1%}; "
               + "".join(f"{name} {s[f]['within_15pct']} of {s[f]['configs']}, median {s[f]['median']:+.1%}; "
                         for name, f in (("depth-first", "queued_depth_first"), ("batch tracing", "queued_batch"))
@@ -1563,6 +1564,7 @@ def main(argv=None) -> int:
     p.add_argument("ncu")
     p.add_argument("simulated")
     p.add_argument("--sms", type=int, nargs="+", default=list(COMPARED_SMS))
+    p.add_argument("--queued", help="a measure-queued record: the speed without the launch latency as well")
     p = sub.add_parser("adopt-depth-first")
     for n in ("measured", "ncu", "new_measured", "new_ncu"):
         p.add_argument(n)
@@ -1590,7 +1592,7 @@ def main(argv=None) -> int:
         adopt_depth_first(a.measured, a.ncu, a.new_measured, a.new_ncu, a.note)
     elif a.cmd == "table":
         load = (lambda p: json.loads(Path(p).read_text()))
-        cmp = compare(load(a.measured), load(a.ncu), load(a.simulated), a.sms)
+        cmp = compare(load(a.measured), load(a.ncu), load(a.simulated), a.sms, load(a.queued) if a.queued else None)
         print(table(cmp))
         print(json.dumps(cmp["summary"], indent=1))
     else:  # docs: rewrite the generated block of docs/hardware_correlation.md
@@ -1598,7 +1600,8 @@ def main(argv=None) -> int:
         load = (lambda n: json.loads((res / n).read_text()))
         block = report_markdown(load("timing_measured.json"), load("timing_ncu.json"), load("timing_simulated.json"),
                                 before=load("timing_simulated_study_step.json"),
-                                previous=load("timing_simulated_port_test.json"))
+                                previous=load("timing_simulated_port_test.json"),
+                                queued=load("timing_queued_h200.json"), ports=load("timing_simulated_ports.json"))
         doc = ROOT / "docs" / "hardware_correlation.md"
         write_doc_block(doc, DOC_BEGIN, DOC_END, block)
         write_doc_block(doc, PHASE_DOC_BEGIN, PHASE_DOC_END,

@@ -10,6 +10,7 @@ import re
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -31,13 +32,16 @@ import preset_bandwidth as PB  # noqa: E402
 # 6 scene-generations (1 before), 54 / 66 / 59 of 66 within the K, sectors-per-request and limiter
 # targets, 58 of 66 within 15% at the GPU's instruction count, 61 of 66 against ncu's kernel duration
 # (the CUDA events add the launch overhead: 10.3 us per launch, median)
-EXPECTED = {"within_15pct": 54, "same_fastest": 0, "wee_spr_limiter": (58, 66, 57), "pearson": 0.9912,
-            "per_instruction_within_15pct": 50, "kernel_time_within_15pct": 55}
+EXPECTED = {"within_15pct": 58, "same_fastest": 2, "wee_spr_limiter": (58, 66, 58), "pearson": 0.9906,
+            "per_instruction_within_15pct": 52, "kernel_time_within_15pct": 61}
 # and since 2026-12-24 02:00 the port's triangle test and the L2 hit latency of the footprint chase (284
 # cycles, was 378): the simulator got faster nearly everywhere, 65 -> 50 within 15% (the records with 378
 # and the study's triangle test are timing_simulated_l2_378.json, test_364); since 2026-12-24 05:45 the
 # ports' ray setup and the depth-first ports' triangle-pointer reload: 50 -> 54 within 15%, the same fastest
-# kernel 1 -> 0 of 6, limiter verdicts 59 -> 57 (the records before: timing_simulated_port_test.json)
+# kernel 1 -> 0 of 6, limiter verdicts 59 -> 57 (the records before: timing_simulated_port_test.json);
+# since 2026-12-24 08:20 the L1 data stage: 54 -> 58 within 15%, 55 -> 61 of 66 against ncu's kernel
+# duration, the same fastest kernel 0 -> 2 of 6, limiter 57 -> 58 (the records before:
+# timing_simulated_ports.json, test_368)
 
 
 def _load(name):
@@ -122,26 +126,26 @@ def test_334_table_and_summary_recomputed(cmp):
     row = next(r for r in cmp["rows"] if r["config"] == "sibenik/1/while_while")
     assert row["measured"]["event_minus_kernel_us_per_launch"] == pytest.approx(10.72, abs=0.05)
     assert s["median_event_overhead_us_per_launch"] == pytest.approx(10.32, abs=0.01)
-    # where the simulator is too fast: every primary-ray (generation 1) configuration (+8.5% to +34%;
-    # 6 of 28 within 15%); it is slower only on bounce rays (12 configurations, 10 of them Sibenik's
-    # generation 3 depth-first kernels, -11.3% to 0%)
+    # where the simulator is too fast: every primary-ray (generation 1) configuration (+8.2% to +33%;
+    # 8 of 28 within 15%); it is slower on 24 bounce-ray depth-first configurations, Sibenik's
+    # generations 2 and 3 (all 20) and four of Conference's generation 3 (-15.8% to 0%)
     err = {r["config"]: r["speed_error"] for r in cmp["rows"]}
     primary = {k: e for k, e in err.items() if k.split("/")[1] == "1"}
-    assert min(primary.values()) > 0.085 and sum(e <= 0.15 for e in primary.values()) == 6
+    assert min(primary.values()) > 0.08 and sum(e <= 0.15 for e in primary.values()) == 8
     # both corrections (the GPU's instruction count, ncu's kernel duration) leave the time per SASS
-    # instruction: sibenik/1/while_while (+13.5% by events) +4.2% per instruction over the kernel time.
-    # Primary rays then agree within 15% in 21 of 22 profiled configurations; the memory-bound generations
+    # instruction: sibenik/1/while_while (+16.4% by events) +6.9% per instruction over the kernel time.
+    # Primary rays then agree within 15% in 20 of 22 profiled configurations; the memory-bound generations
     # come out slow (the GPU's extra instructions hide behind its L1 stalls, so this measure overstates
     # their work)
-    assert row["speed_error"] == pytest.approx(0.1355, abs=5e-4)
-    assert row["speed_error_per_instruction_kernel_time"] == pytest.approx(0.0424, abs=5e-4)
+    assert row["speed_error"] == pytest.approx(0.1644, abs=5e-4)
+    assert row["speed_error_per_instruction_kernel_time"] == pytest.approx(0.0690, abs=5e-4)
     both = s["per_instruction_kernel_time_by_generation"]
-    assert [(v["within_15pct"], v["configs"]) for v in both.values()] == [(18, 22), (21, 22), (21, 22)]
-    assert both[1]["median"] == pytest.approx(0.1081, abs=5e-4) and both[3]["median"] == pytest.approx(-0.0926, abs=5e-4)
+    assert [(v["within_15pct"], v["configs"]) for v in both.values()] == [(20, 22), (22, 22), (16, 22)]
+    assert both[1]["median"] == pytest.approx(0.0827, abs=5e-4) and both[3]["median"] == pytest.approx(-0.1211, abs=5e-4)
     slower = sorted(k for k, e in err.items() if e <= 0)
-    assert len(slower) == 12 and all(k.startswith(("sibenik/2/", "sibenik/3/")) for k in slower)
-    assert sum(k.startswith("sibenik/3/") for k in slower) == 10
-    assert min(err.values()) == pytest.approx(-0.1181, abs=5e-4)  # sibenik/3/speculative_3
+    assert len(slower) == 24 and all(k.startswith(("sibenik/2/", "sibenik/3/", "conference/3/")) for k in slower)
+    assert sum(k.startswith("sibenik/") for k in slower) == 20 and not any("batch" in k for k in slower)
+    assert min(err.values()) == pytest.approx(-0.1581, abs=5e-4)  # sibenik/3/if_if
 
 
 def _adoption(after: str, before: str):
@@ -169,12 +173,13 @@ def test_339_before_and_after_the_ports_schedule():
 
 
 def test_367_the_ports_ray_setup_and_triangle_pointer_reload_adopted():
-    """timing_simulated_port_test.json (the model before) against timing_simulated.json: the ports'
+    """timing_simulated_port_test.json (the model before) against timing_simulated_ports.json (the records
+    after, before the L1 data stage): the ports'
     ray setup (three IEEE reciprocals in series, each behind a range check and a branch) everywhere and
     the depth-first ports' triangle-pointer reload. Within 15% by events 50 -> 54 of 84 (generation 2
     18 -> 22), median error +13.5% -> +11.2%; over ncu's kernel time 56 -> 55 of 66 (median +7.7% ->
     +5.3%). Every record is validated and ran the programs it says."""
-    rows, within, kt = _adoption("timing_simulated.json", "timing_simulated_port_test.json")
+    rows, within, kt = _adoption("timing_simulated_ports.json", "timing_simulated_port_test.json")
     assert within == {"all": (50, 54, 84), "depth-first": (40, 44, 60), "batch tracing": (10, 10, 24),
                       "generation 1": (6, 6, 28), "generation 2": (18, 22, 28), "generation 3": (26, 26, 28)}
     assert kt["all"] == (56, 55) and kt["generation 1"] == (15, 14)
@@ -183,8 +188,46 @@ def test_367_the_ports_ray_setup_and_triangle_pointer_reload_adopted():
     before = _load("timing_simulated_port_test.json")
     assert all(not v.get("port_ray_setup") and not v.get("port_tris_reload") for v in before.values())
     # the same hits, and the programs executed more instructions: the extra ray setup and reloads
-    now = _load("timing_simulated.json")
+    now = _load("timing_simulated_ports.json")
     assert all(now[k]["validated"] and now[k]["warp_insts"] > before[k]["warp_insts"] for k in now)
+
+
+def test_368_the_l1_data_stage_adopted_and_the_launch_latency_taken_out():
+    """timing_simulated_ports.json (before) against timing_simulated.json: the L1 data stage on the whole
+    card. By events 54 -> 58 of 84 within 15% (median +11.2% -> +9.9%), over ncu's kernel time 55 -> 61 of
+    66 (+5.3% -> +2.5%). Against the speed without the host's launch latency (measure-queued on the H200,
+    the time per ray it saved taken from the H100's): 75 -> 79 of 84 within 15%, median +3.9% -> +0.6%;
+    batch tracing 24 of 24 both times; primary rays 19 -> 26 of 28; Sibenik's generation 3 now too slow
+    in places (28 -> 25 within 15% in generation 3)."""
+    m, n, q = _load("timing_measured.json"), _load("timing_ncu.json"), _load("timing_queued_h200.json")
+    rows = {r["group"]: r for r in G.adoption_rows(m, n, _load("timing_simulated.json"),
+                                                   _load("timing_simulated_ports.json"), G.COMPARED_SMS, q)}
+    within = {g: (r["before"]["within_15pct"], r["after"]["within_15pct"]) for g, r in rows.items()}
+    assert within == {"all": (54, 58), "depth-first": (44, 45), "batch tracing": (10, 13), "generation 1": (6, 8),
+                      "generation 2": (22, 23), "generation 3": (26, 27)}
+    queued = {g: (r["before"]["queued_within_15pct"], r["after"]["queued_within_15pct"]) for g, r in rows.items()}
+    assert queued == {"all": (75, 79), "depth-first": (51, 55), "batch tracing": (24, 24), "generation 1": (19, 26),
+                      "generation 2": (28, 28), "generation 3": (28, 25)}
+    assert rows["all"]["after"]["median_error_queued"] == pytest.approx(0.0055, abs=5e-4)
+    assert (rows["all"]["before"]["kernel_time_within_15pct"], rows["all"]["after"]["kernel_time_within_15pct"]) == (55, 61)
+    # the queued speed: the H100's measured time per ray less what queuing saved on the H200, e.g.
+    # sibenik/1/while_while 1 / (1 / 5574.1 - (1 / 5665.3 - 1 / 6035.4)) = 5932 Mrays/s
+    row = next(r for r in G.compare(m, n, _load("timing_simulated.json"), G.COMPARED_SMS, q)["rows"]
+               if r["config"] == "sibenik/1/while_while")
+    assert row["measured"]["mrays_per_s_queued"] == pytest.approx(5932, abs=1)
+    assert row["measured"]["queued_gain"] == pytest.approx(6035.4 / 5665.3, abs=1e-4)
+    # every configuration queued was validated on the H200, and its isolated speed is the H100's within 11%
+    assert q["device"] == "NVIDIA H200" and len(q["configs"]) == 84 and not q["errors"]
+    assert all(v["validated"] for v in q["configs"].values())
+    assert all(0.89 <= q["configs"][k]["isolated"]["mrays_per_s"] / v["mrays_per_s"] <= 1.08
+               for k, v in m["configs"].items())
+    # the L1 stage's busy share against ncu's L1TEX throughput, primary rays: 0.15 -> 0.28 (GPU 0.27, median)
+    now, before = _load("timing_simulated.json"), _load("timing_simulated_ports.json")
+    prim = [k for k in n if not k.startswith("_") and k.split("/")[1] == "1"]
+    gpu = float(np.median([n[k]["l1tex__throughput.avg.pct_of_peak_sustained_elapsed"] / 100 for k in prim]))
+    assert gpu == pytest.approx(0.267, abs=0.005)
+    assert float(np.median([before[k + "@132"]["l1_tag_busy"] for k in prim])) == pytest.approx(0.152, abs=0.005)
+    assert float(np.median([now[k + "@132"]["l1_tag_busy"] for k in prim])) == pytest.approx(0.282, abs=0.005)
 
 
 def test_336_docs_block_is_up_to_date():
@@ -193,7 +236,8 @@ def test_336_docs_block_is_up_to_date():
     text = (ROOT / "docs" / "hardware_correlation.md").read_text()
     expected = G.report_markdown(_load("timing_measured.json"), _load("timing_ncu.json"),
                                  _load("timing_simulated.json"), before=_load("timing_simulated_study_step.json"),
-                                 previous=_load("timing_simulated_port_test.json"))
+                                 previous=_load("timing_simulated_port_test.json"),
+                                 queued=_load("timing_queued_h200.json"), ports=_load("timing_simulated_ports.json"))
     assert G.doc_block(text, G.DOC_BEGIN, G.DOC_END).strip() == expected.strip()
 
 
@@ -205,7 +249,7 @@ def test_337_what_each_simulated_record_ran():
     batch.PORT_LOAD_SCHEDULE; the CUDA port has had the same leaf collection since its re-measurement);
     the ray-triangle test as the port's SASS runs it (port_triangle_test), the ports' ray setup
     (port_ray_setup) and, in the depth-first kernels, their triangle-pointer reload (port_tris_reload),
-    and the footprint chase's L2 hit latency (284)."""
+    the footprint chase's L2 hit latency (284) and the L1 data stage (2026-12-24)."""
     m = _load("timing_measured.json")
     sim = _load("timing_simulated.json")
     assert G.BATCH_PORT_CURRENT and G.PORT_SCHEDULE and m["batch_measurement"]["measured_at"] == "2026-12-21 18:17:11"
@@ -222,8 +266,12 @@ def test_337_what_each_simulated_record_ran():
         assert (r["config"]["l2_hit_latency"], r["config"]["dram_latency"]) == (284, 500), base
         assert {c: r["config"][c] for c in ("const_latency", "taken_branch_latency", "divergent_branch_latency")} \
             == {"const_latency": 34, "taken_branch_latency": 14, "divergent_branch_latency": 20}, base
-        # simulated with the Hopper L1 tag stage (one 128-B line per SM cycle): its busy share is recorded
+        # simulated with the Hopper L1 tag stage (one 128-B line per SM cycle) and its data stage (a word
+        # per lane per cycle; vector loads 4 + 2 per further lane group later): the stage's busy share
         assert r["l1_tag_busy"] > 0, base
+        assert {c: r["config"][c] for c in ("l1_load_cycles_per_word", "l1_vector_load_latency",
+                                            "l1_load_group_latency")} == {
+            "l1_load_cycles_per_word": 1.0, "l1_vector_load_latency": 4.0, "l1_load_group_latency": 2.0}, base
         if k in G.BATCH:  # the whole card runs the host loop's passes the GPU runs
             assert r["passes"] == m["configs"][base]["passes"], base
 
@@ -236,8 +284,9 @@ def test_363_batch_tracing_per_phase_against_ncus_kernel_durations():
     slow, intersection 18-34% fast; with the footprint chase's 284 and the port's triangle test
     (timing_simulated_port_test.json) the collection was 0% to +22% fast, compaction 8-22% slow,
     intersection 25-52% fast; with the ports' ray setup too (its three serialized reciprocals in the
-    collection and the intersection kernels) the collection is 0% to +21% fast, compaction 8-22% slow,
-    intersection 18-50% fast."""
+    collection and the intersection kernels; timing_simulated_ports.json) the collection was 0% to +21%
+    fast, compaction 8-22% slow, intersection 18-50% fast; with the L1 data stage the collection is -2% to
+    +18%, compaction 8-22% slow, intersection 21-43% fast."""
     rows = {r["config"]: r for r in G.batch_phase_rows(RESULTS / "ncu", _load("timing_simulated.json"))}
     assert len(rows) == 6
     sib = rows["sibenik/1/batch"]
@@ -257,10 +306,14 @@ def test_363_batch_tracing_per_phase_against_ncus_kernel_durations():
     assert -0.005 <= now["collect"][0] and now["collect"][1] <= 0.225
     assert -0.225 <= now["compact"][0] and now["compact"][1] <= -0.07
     assert 0.245 <= now["intersect"][0] and now["intersect"][1] <= 0.52
+    ports = errors("timing_simulated_ports.json")
+    assert 0.0 <= ports["collect"][0] and ports["collect"][1] <= 0.21
+    assert -0.225 <= ports["compact"][0] and ports["compact"][1] <= -0.075
+    assert 0.18 <= ports["intersect"][0] and ports["intersect"][1] <= 0.50
     current = errors("timing_simulated.json")
-    assert 0.0 <= current["collect"][0] and current["collect"][1] <= 0.21
+    assert -0.02 <= current["collect"][0] and current["collect"][1] <= 0.18
     assert -0.225 <= current["compact"][0] and current["compact"][1] <= -0.075
-    assert 0.18 <= current["intersect"][0] and current["intersect"][1] <= 0.50
+    assert 0.21 <= current["intersect"][0] and current["intersect"][1] <= 0.434
 
 
 def test_364_the_l2_latency_of_the_footprint_chase_against_the_old_378():

@@ -972,11 +972,8 @@ def sim_metrics(stats_list, progs, orig_progs, n_rays_scaled) -> dict:
         "dram_bytes": dram, "dram_utilization": dram / time_s / peak if time_s else 0.0,
         "l2_busy": mem("l2_busy_cycles") / (cycles * cfg["l2_banks"]) if cycles else 0.0,
         "dram_busy": mem("dram_busy_cycles") / (cycles * cfg["dram_channels"]) if cycles else 0.0,
-        # the L1 tag (and data) stage's busy fraction (one stage per SM; ncu's L1TEX throughput is led by
-        # it); stats from before the data stage count only the tag lookups
-        "l1_tag_busy": (mem("l1_stage_busy_cycles") if "l1_stage_busy_cycles" in stats_list[0].memory
-                        else mem("l1_tag_lookups") * cfg.get("l1_tag_cycles_per_line", 0.0)) / (cycles * cfg["n_sm"])
-        if cycles else 0.0,
+        # the L1 tag (and data) stage's busy fraction (one stage per SM; ncu's L1TEX throughput is led by it)
+        "l1_tag_busy": mem("l1_stage_busy_cycles") / (cycles * cfg["n_sm"]) if cycles else 0.0,
         "l1_tag_wait_cycles": mem("l1_tag_wait_cycles"),
         "stall_groups": groups, "top_stalls": [[k, f] for f, k in top],
         "wall_s": sum(s.engine.get("wall_s", 0.0) for s in stats_list),
@@ -1099,12 +1096,11 @@ def queued_speed(m: dict, q: dict | None) -> dict:
     """The measured speed without the host's launch latency: `measure-queued` timed every configuration
     on one card both as `measure` does (isolated) and behind a spin kernel (queued); the time it saved
     per ray (a host cost per launch, the same on either card) taken from this record's time per ray,
-    and that card's own speeds."""
+    and that card's queued / isolated speed."""
     if not q or not q.get("validated"):
         return {}
     iso, que = q["isolated"]["mrays_per_s"], q["queued"]["mrays_per_s"]
-    return {"mrays_per_s_queued": 1.0 / (1.0 / m["mrays_per_s"] - (1.0 / iso - 1.0 / que)), "queued_gain": que / iso,
-            "queued_card_isolated": iso, "queued_card_queued": que}
+    return {"mrays_per_s_queued": 1.0 / (1.0 / m["mrays_per_s"] - (1.0 / iso - 1.0 / que)), "queued_gain": que / iso}
 
 
 def compare(measured: dict, ncu: dict, simulated: dict, n_sm=COMPARED_SMS, queued: dict | None = None) -> dict:
@@ -1173,18 +1169,7 @@ def compare(measured: dict, ncu: dict, simulated: dict, n_sm=COMPARED_SMS, queue
                for r in rows if r["measured"].get("global_load_sectors_per_request") is not None]
         summary["spr_within_15pct"] = sum(abs(b / a - 1) <= 0.15 for a, b in spr if a)
         summary["spr_compared"] = len(spr)
-        rank = {}
-        for s in SCENES:
-            for g in GENERATIONS:
-                rs = [r for r in rows if r["scene"] == s and r["generation"] == g]
-                if not rs:
-                    continue
-                fm = max(rs, key=lambda r: r["measured"]["mrays_per_s"])["kernel"]
-                fs = max(rs, key=lambda r: r["simulated"]["mrays_per_s"])["kernel"]
-                rank[f"{s}/{g}"] = {"fastest_measured": fm, "fastest_simulated": fs, "same_fastest": fm == fs,
-                                    "spearman": spearman([r["measured"]["mrays_per_s"] for r in rs],
-                                                         [r["simulated"]["mrays_per_s"] for r in rs])}
-        summary["ranking"] = rank
+        summary["ranking"] = rankings(rows, "mrays_per_s")
         lim = [r for r in rows if "limiter_measured" in r]
         summary["limiter_agree"] = sum(r["limiter_measured"] == r["limiter_simulated"] for r in lim)
         summary["limiter_compared"] = len(lim)
@@ -1203,14 +1188,8 @@ def compare(measured: dict, ncu: dict, simulated: dict, n_sm=COMPARED_SMS, queue
             summary["queued_gain_median"] = float(np.median([r["measured"]["queued_gain"] for r in qe]))
             summary["queued_gain_range"] = [float(min(r["measured"]["queued_gain"] for r in qe)),
                                             float(max(r["measured"]["queued_gain"] for r in qe))]
-            card = [r["measured"]["queued_card_isolated"] / r["measured"]["mrays_per_s"] for r in qe]
-            summary["queued_card_over_measured_isolated"] = [float(min(card)), float(np.median(card)), float(max(card))]
-            qrank = {}
-            for sg in {f"{r['scene']}/{r['generation']}" for r in qe}:
-                rs = [r for r in qe if f"{r['scene']}/{r['generation']}" == sg]
-                fm = max(rs, key=lambda r: r["measured"]["mrays_per_s_queued"])["kernel"]
-                qrank[sg] = fm == max(rs, key=lambda r: r["simulated"]["mrays_per_s"])["kernel"]
-            summary["same_fastest_queued"] = sum(qrank.values())
+            qrank = rankings(qe, "mrays_per_s_queued")
+            summary["same_fastest_queued"] = sum(v["same_fastest"] for v in qrank.values())
             summary["queued_scene_generations"] = len(qrank)
             for fam, ks in (("depth_first", set(DF_KERNELS)), ("batch", set(BATCH))):
                 e = [r["speed_error_queued"] for r in qe if r["kernel"] in ks]
@@ -1235,6 +1214,23 @@ def compare(measured: dict, ncu: dict, simulated: dict, n_sm=COMPARED_SMS, queue
                          "configs": len(e)}
         summary["by_generation"] = by_gen
     return {"rows": rows, "summary": summary}
+
+
+def rankings(rows: list[dict], measured_speed: str) -> dict:
+    """Per scene-generation: the fastest kernel by the measured speed `measured_speed` and by the
+    simulated one, whether they agree, and the Spearman rank correlation of the two speeds."""
+    rank = {}
+    for s in SCENES:
+        for g in GENERATIONS:
+            rs = [r for r in rows if r["scene"] == s and r["generation"] == g]
+            if not rs:
+                continue
+            fm = max(rs, key=lambda r: r["measured"][measured_speed])["kernel"]
+            fs = max(rs, key=lambda r: r["simulated"]["mrays_per_s"])["kernel"]
+            rank[f"{s}/{g}"] = {"fastest_measured": fm, "fastest_simulated": fs, "same_fastest": fm == fs,
+                                "spearman": spearman([r["measured"][measured_speed] for r in rs],
+                                                     [r["simulated"]["mrays_per_s"] for r in rs])}
+    return rank
 
 
 def spearman(x, y) -> float:

@@ -543,7 +543,8 @@ def simulate_sm_one(preset_name: str, table: str, lines: int, warps: int, iters:
     cfg = preset(preset_name).with_(**overrides)
     # the GPU's chase_sm runs two 1024-thread blocks per SM at 64 warps (ptxas: under 32 registers); the
     # builder's program holds more, so the register file is sized for the GPU's occupancy
-    cfg = cfg.with_(registers_per_sm=max(cfg.registers_per_sm, _regs_for_64_warps(cfg, chase_sm_program(iters))))
+    prog = chase_sm_program(iters)
+    cfg = cfg.with_(registers_per_sm=max(cfg.registers_per_sm, _regs_for_64_warps(cfg, prog)))
     dev = Device(cfg)
     words = sm_table_words(table, warps, lines)
     t = dev.upload(words)
@@ -551,7 +552,7 @@ def simulate_sm_one(preset_name: str, table: str, lines: int, warps: int, iters:
     blocks, threads = sm_shape(warps, cfg.n_sm)
     counters = dev.upload(np.zeros(cfg.n_sm, np.uint32))
     spans, smids = dev.malloc(4 * blocks), dev.malloc(4 * blocks)
-    st = dev.launch(chase_sm_program(iters), blocks, threads,
+    st = dev.launch(prog, blocks, threads,
                     {"table": t, "counters": counters, "spans": spans, "smids": smids} | sm_args(table, lines))
     cyc = dev.download(spans, blocks).astype(np.int64) / iters
     per_sm = dev.download(counters, cfg.n_sm)
@@ -610,18 +611,18 @@ def simulate_data_one(preset_name: str, width: int, mask: int, warps: int, iters
     import gpu_timing_correlation as G
     from simt_sim.device import Device
 
-    cfg = sim_config(preset_name, "l1", **overrides)
-    f = n_sm / 1.0
-    cfg = cfg.with_(n_sm=n_sm, l2_bank_bytes_per_cycle=cfg.l2_bank_bytes_per_cycle * f,
-                    dram_bytes_per_cycle=cfg.dram_bytes_per_cycle * f,
-                    registers_per_sm=max(cfg.registers_per_sm, _regs_for_64_warps(cfg, chase_data_program(width, iters))))
+    prog = chase_data_program(width, iters)
+    cfg = sim_config(preset_name, "l1", **overrides)  # one SM with its share: n_sm of them
+    cfg = cfg.with_(n_sm=n_sm, l2_bank_bytes_per_cycle=cfg.l2_bank_bytes_per_cycle * n_sm,
+                    dram_bytes_per_cycle=cfg.dram_bytes_per_cycle * n_sm,
+                    registers_per_sm=max(cfg.registers_per_sm, _regs_for_64_warps(cfg, prog)))
     dev = Device(cfg)
     words = sm_table_words("hit", 1, 1)
     t = dev.upload(words)
     G._warm_l2(dev, t, words.nbytes)
     blocks, threads = sm_shape(warps, n_sm)
     spans = dev.malloc(4 * blocks)
-    dev.launch(chase_data_program(width, iters), blocks, threads, {"table": t, "lane_mask": mask, "spans": spans})
+    dev.launch(prog, blocks, threads, {"table": t, "lane_mask": mask, "spans": spans})
     cyc = dev.download(spans, blocks).astype(np.int64) / iters
     return {"cycles_per_load_median": float(np.median(cyc)), "cycles_per_load_min": float(cyc.min()),
             "cycles_per_load_max": float(cyc.max())}

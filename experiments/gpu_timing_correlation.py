@@ -972,8 +972,9 @@ def sim_metrics(stats_list, progs, orig_progs, n_rays_scaled) -> dict:
         "dram_bytes": dram, "dram_utilization": dram / time_s / peak if time_s else 0.0,
         "l2_busy": mem("l2_busy_cycles") / (cycles * cfg["l2_banks"]) if cycles else 0.0,
         "dram_busy": mem("dram_busy_cycles") / (cycles * cfg["dram_channels"]) if cycles else 0.0,
-        # the L1 tag (and data) stage's busy fraction (one stage per SM; ncu's L1TEX throughput is led by it)
-        "l1_tag_busy": mem("l1_stage_busy_cycles") / (cycles * cfg["n_sm"]) if cycles else 0.0,
+        # the L1's busier stage (tag, or data where it is a stage of its own), as ncu's L1TEX throughput
+        "l1_tag_busy": max(mem("l1_stage_busy_cycles"), mem("l1_data_busy_cycles") if cfg.get("l1_data_stage_pipelined")
+                           else 0.0) / (cycles * cfg["n_sm"]) if cycles else 0.0,
         "l1_tag_wait_cycles": mem("l1_tag_wait_cycles"),
         "stall_groups": groups, "top_stalls": [[k, f] for f, k in top],
         "wall_s": sum(s.engine.get("wall_s", 0.0) for s in stats_list),
@@ -982,7 +983,8 @@ def sim_metrics(stats_list, progs, orig_progs, n_rays_scaled) -> dict:
 
 def simulate_one(args) -> tuple:
     """One configuration on the scaled preset; returns (key, record)."""
-    scene, gen, kernel, n_sm, measured_path = args
+    scene, gen, kernel, n_sm, measured_path, *rest = args
+    overrides = rest[0] if rest else {}
     from traversal_programs import batch as BT
     from traversal_programs import depth_first as DF
     from traversal_programs.study import check_hits, prepare
@@ -1004,7 +1006,7 @@ def simulate_one(args) -> tuple:
         cuda_name = BATCH[kernel]
         bps = meas["blocks_per_sm"][cuda_name]
         prog_regs = max(p.n_regs for p in orig.values())
-        cfg = scaled_preset(gpu_name, n_sm, bps, prog_regs)
+        cfg = scaled_preset(gpu_name, n_sm, bps, prog_regs).with_(**overrides)
         relabeled = {k: _relabel_memory(p) for k, p in orig.items()}
         pkey = BT.program_key(variant, TWO_OPERAND_MINMAX, PORT_SCHEDULE, PORT_TRIANGLE_TEST, PORT_RAY_SETUP)
         BT.PROGRAMS[pkey] = relabeled
@@ -1028,7 +1030,7 @@ def simulate_one(args) -> tuple:
                                port_tris_reload=PORT_TRIS_RELOAD)
         prog = _relabel_memory(orig)
         bps = meas["blocks_per_sm"][kernel]
-        cfg = scaled_preset(gpu_name, n_sm, bps, orig.n_regs)
+        cfg = scaled_preset(gpu_name, n_sm, bps, orig.n_regs).with_(**overrides)
         dev = warm_device(cfg)
         addrs = DF.upload_scene(dev, work.bvh)
         run = DF.trace(dev, kernel, work.bvh, rays, scene_addrs=addrs, program=prog)
@@ -1048,14 +1050,31 @@ def simulate_one(args) -> tuple:
                                                       "const_latency", "taken_branch_latency",
                                                       "divergent_branch_latency", "l2_hit_latency",
                                                       "dram_latency", "l1_load_cycles_per_word",
-                                                      "l1_vector_load_latency", "l1_load_group_latency")},
+                                                      "l1_vector_load_latency", "l1_load_group_latency",
+                                                      "l1_data_stage_pipelined")},
+            **({"overrides": overrides} if overrides else {}),
             "blocks_per_sm": occ["blocks_per_sm"], "theoretical_occupancy": occ["theoretical_occupancy"],
             "registers_sim": max(p.n_regs for p in origs), "sim_wall_s": time.time() - t0} | extra
     return key(scene, gen, kernel), rec
 
 
+def parse_sets(items: list[str]) -> dict:
+    """FIELD=VALUE pairs (VALUE as JSON) -> {FIELD: value}; a malformed pair is an error."""
+    out = {}
+    for it in items:
+        field, sep, value = it.partition("=")
+        if not sep or not field:
+            raise SystemExit(f"--set {it!r}: expected FIELD=VALUE")
+        try:
+            out[field] = json.loads(value)
+        except json.JSONDecodeError:
+            raise SystemExit(f"--set {it!r}: VALUE must be JSON (true, 2.5, \"x\")") from None
+    return out
+
+
 def simulate(measured: str, out: str, n_sm: int, jobs: int, only: list[str] | None = None,
-             skip: list[str] | None = None) -> None:
+             skip: list[str] | None = None, overrides: dict | None = None) -> None:
+    """Every measured configuration not yet in `out` (overrides: preset fields to change, recorded)."""
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
     res = json.loads(Path(out).read_text()) if Path(out).exists() else {}
@@ -1063,10 +1082,10 @@ def simulate(measured: str, out: str, n_sm: int, jobs: int, only: list[str] | No
     # the kernels the study compares first, so that an interrupted sweep covers every scene and generation
     first = ("while_while", "speculative_1", "dynamic_fetch_50", "batch", "persistent", "if_if")
     order = sorted(configs(), key=lambda c: (first.index(c[2]) if c[2] in first else len(first), c[0], c[1]))
-    todo = [(s, g, k, n_sm, measured) for s, g, k in order
+    todo = [(s, g, k, n_sm, measured, overrides or {}) for s, g, k in order
             if key(s, g, k) in meas["configs"] and f"{key(s, g, k)}@{n_sm}" not in res
             and (not only or any(o in key(s, g, k) for o in only)) and not (skip and key(s, g, k) in skip)]
-    if not BATCH_PORT_CURRENT and any(k in BATCH for _, _, k, _, _ in todo):
+    if not BATCH_PORT_CURRENT and any(t[2] in BATCH for t in todo):
         # the measured CUDA port collects leaves with the loop from before batch.py's fix: a
         # simulation of today's programs would compare two different programs
         print("skipping batch tracing: gpu_kernels.cu's leaf collection predates batch.py's "
@@ -1551,6 +1570,8 @@ def main(argv=None) -> int:
     p.add_argument("--jobs", type=int, default=2)
     p.add_argument("--only", nargs="*", help="configurations whose key contains one of these")
     p.add_argument("--skip", nargs="*", help="configuration keys (scene/generation/kernel) to leave out")
+    p.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE",
+                   help="preset fields to change (JSON values: --set l1_data_stage_pipelined=true), recorded")
     p.add_argument("--port-ray-setup", action=argparse.BooleanOptionalAction, default=PORT_RAY_SETUP,
                    help="the ports' 1/d (PORT_RAY_SETUP, the default)")
     p.add_argument("--port-tris-reload", action=argparse.BooleanOptionalAction, default=PORT_TRIS_RELOAD,
@@ -1583,7 +1604,7 @@ def main(argv=None) -> int:
         ncu_parse(a.csv, a.manifest, a.out)
     elif a.cmd == "simulate":
         PORT_RAY_SETUP, PORT_TRIS_RELOAD = a.port_ray_setup, a.port_tris_reload  # the worker processes fork with them
-        simulate(a.measured, a.out, a.sms, a.jobs, a.only, a.skip)
+        simulate(a.measured, a.out, a.sms, a.jobs, a.only, a.skip, parse_sets(a.set))
     elif a.cmd == "adopt-depth-first":
         adopt_depth_first(a.measured, a.ncu, a.new_measured, a.new_ncu, a.note)
     elif a.cmd == "table":

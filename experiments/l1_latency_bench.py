@@ -165,6 +165,47 @@ __device__ void chase_data(const unsigned* __restrict__ table, unsigned lane_mas
     }
     if (p == 0xffffffffu) sink[0] = p;
 }
+// The stage-overlap chase (measure-mix): two independent chains per warp through the L1-resident table,
+// interleaved. Chain A is a divergent 4-B load (k groups of 32 / k consecutive lanes, one line each: k
+// tag lines, one word per lane); chain B a broadcast WB-byte load (one line, WB / 4 words per lane). At
+// full occupancy a request pair costs lines + words if the L1 looks up tags and returns data in one
+// stage, and about max(lines, words) summed per stage if the two stages overlap. MODE 1: chain A only,
+// MODE 2: chain B only.
+template <int WB, int MODE>
+__device__ void chase_mix(const unsigned* __restrict__ table, unsigned group_shift, int iters, unsigned* counters,
+                          long long* spans, unsigned* smids, unsigned* sink)
+{
+    __shared__ unsigned base;
+    unsigned smid;
+    asm volatile("mov.u32 %0, %%smid;" : "=r"(smid));
+    if (threadIdx.x == 0) base = atomicAdd(&counters[smid], blockDim.x >> 5);
+    __syncthreads();
+    const unsigned slot = base + (threadIdx.x >> 5);
+    const unsigned k = 32u >> group_shift;
+    const unsigned chain_a = slot * k + ((threadIdx.x & 31) >> group_shift);
+    unsigned pa = ((smid * 37u + chain_a * 17u) & 127u) * 8u;
+    unsigned pb = ((smid * 37u + slot * 17u + 64u) & 127u) * 8u;
+    for (int pass = 0; pass < 2; pass++) {  // a warm-up pass, then the timed one
+        __syncthreads();
+        long long t0 = clock64();
+        for (int i = 0; i < iters; i++) {
+            if (MODE != 2) pa = ld_nc<4>(table, pa);
+            if (MODE != 1) pb = ld_nc<WB>(table, pb);
+        }
+        __syncthreads();
+        long long t1 = clock64();
+        if (pass == 1 && threadIdx.x == 0) {
+            spans[blockIdx.x] = t1 - t0;
+            smids[blockIdx.x] = smid;
+        }
+    }
+    if ((pa ^ pb) == 0xffffffffu) sink[0] = pa;
+}
+extern "C" __global__ void chase_mix8(const unsigned* t, unsigned g, int n, unsigned* c, long long* o, unsigned* s, unsigned* k) { chase_mix<8, 0>(t, g, n, c, o, s, k); }
+extern "C" __global__ void chase_mix16(const unsigned* t, unsigned g, int n, unsigned* c, long long* o, unsigned* s, unsigned* k) { chase_mix<16, 0>(t, g, n, c, o, s, k); }
+extern "C" __global__ void chase_mix_a(const unsigned* t, unsigned g, int n, unsigned* c, long long* o, unsigned* s, unsigned* k) { chase_mix<16, 1>(t, g, n, c, o, s, k); }
+extern "C" __global__ void chase_mix_b8(const unsigned* t, unsigned g, int n, unsigned* c, long long* o, unsigned* s, unsigned* k) { chase_mix<8, 2>(t, g, n, c, o, s, k); }
+extern "C" __global__ void chase_mix_b16(const unsigned* t, unsigned g, int n, unsigned* c, long long* o, unsigned* s, unsigned* k) { chase_mix<16, 2>(t, g, n, c, o, s, k); }
 extern "C" __global__ void chase_data4(const unsigned* t, unsigned m, int n, unsigned* c, long long* o, unsigned* s, unsigned* k) { chase_data<4>(t, m, n, c, o, s, k); }
 extern "C" __global__ void chase_data8(const unsigned* t, unsigned m, int n, unsigned* c, long long* o, unsigned* s, unsigned* k) { chase_data<8>(t, m, n, c, o, s, k); }
 extern "C" __global__ void chase_data16(const unsigned* t, unsigned m, int n, unsigned* c, long long* o, unsigned* s, unsigned* k) { chase_data<16>(t, m, n, c, o, s, k); }
@@ -396,48 +437,95 @@ def data_key(width: int, mask: int, warps: int) -> str:
     return f"w{width}_m{mask:08x}_W{warps}"
 
 
-def measure_data(out_path: str, repeats: int = 3) -> None:
-    """Cycles per dependent broadcast load (one sector) by load width and active lanes: whether the
-    L1 returns a request's data at a fixed number of bytes per SM cycle, and at which lane grouping."""
+def _hit_table_setup():
+    """The device, its SM count, the compiled module, an empty results record, and the "hit" table
+    made L2-resident (what measure-data and measure-mix share)."""
     import cupy as cp
 
     dev = cp.cuda.Device()
     props = cp.cuda.runtime.getDeviceProperties(dev.id)
     n_sm = props["multiProcessorCount"]
     mod = cp.RawModule(code=CUDA, options=("-std=c++17",))
-    rd = mod.get_function("stream_read16")
     res = {"device": props["name"].decode(), "n_sm": n_sm, "clock_khz": props["clockRate"], "iters": SM_ITERS,
            "table": "hit", "results": {}}
     sink = cp.zeros(1, cp.uint32)
-    counters = cp.zeros(n_sm + 32, cp.uint32)
     t = cp.asarray(sm_table_words("hit", 1, 1))
-    rd((n_sm * 8,), (256,), (t, np.uint64(t.nbytes // 16), sink))
-    for width in DATA_WIDTHS:
-        fn = mod.get_function(f"chase_data{width}")
-        for mask in DATA_MASKS:
-            for warps in DATA_WARPS:
-                blocks, threads = sm_shape(warps, n_sm)
-                spans, smids = cp.zeros(blocks, cp.int64), cp.zeros(blocks, cp.uint32)
-                cyc = []
-                for _ in range(repeats):
-                    counters.fill(0)
-                    fn((blocks,), (threads,), (t, np.uint32(mask), np.int32(SM_ITERS), counters, spans, smids, sink))
-                    dev.synchronize()
-                    cyc.append(spans.get() / SM_ITERS)
-                    per_sm = counters.get()[:n_sm]
-                cyc = np.concatenate(cyc)
-                r = res["results"][data_key(width, mask, warps)] = {
-                    "width": width, "lane_mask": mask, "active_lanes": bin(mask).count("1"), "warps_per_sm": warps,
-                    "cycles_per_load_median": float(np.median(cyc)), "cycles_per_load_min": float(cyc.min()),
-                    "cycles_per_load_max": float(cyc.max()),
-                    "warps_on_sm_max": int(per_sm.max()), "warps_on_sm_min": int(per_sm[per_sm > 0].min())}
-                print(f"{data_key(width, mask, warps):20s} {r['cycles_per_load_median']:8.1f} cycles/load "
-                      f"({r['cycles_per_load_median'] / warps:6.2f} per warp; sm warps "
-                      f"{r['warps_on_sm_min']}-{r['warps_on_sm_max']})", flush=True)
+    mod.get_function("stream_read16")((n_sm * 8,), (256,), (t, np.uint64(t.nbytes // 16), sink))
+    return dev, n_sm, mod, res, t, sink
+
+
+def _time_per_sm_chase(fn, arg: int, warps: int, n_sm: int, t, sink, repeats: int, unit: str) -> dict:
+    """`repeats` launches of a per-SM chase (fn(table, arg, iters, counters, spans, smids, sink)) with
+    `warps` warps on every SM: the median / min / max of the blocks' timed spans over SM_ITERS trips,
+    as cycles_per_<unit>_*, and the warps the SMs got."""
+    import cupy as cp
+
+    counters = cp.zeros(n_sm + 32, cp.uint32)
+    blocks, threads = sm_shape(warps, n_sm)
+    spans, smids = cp.zeros(blocks, cp.int64), cp.zeros(blocks, cp.uint32)
+    cyc = []
+    for _ in range(repeats):
+        counters.fill(0)
+        fn((blocks,), (threads,), (t, np.uint32(arg), np.int32(SM_ITERS), counters, spans, smids, sink))
+        cp.cuda.Device().synchronize()
+        cyc.append(spans.get() / SM_ITERS)
+        per_sm = counters.get()[:n_sm]
+    cyc = np.concatenate(cyc)
+    return {f"cycles_per_{unit}_median": float(np.median(cyc)), f"cycles_per_{unit}_min": float(cyc.min()),
+            f"cycles_per_{unit}_max": float(cyc.max()),
+            "warps_on_sm_max": int(per_sm.max()), "warps_on_sm_min": int(per_sm[per_sm > 0].min())}
+
+
+def _write_json_atomic(res: dict, out_path: str) -> None:
     Path(out_path).parent.mkdir(parents=True, exist_ok=True)
     tmp = out_path + ".tmp"
     Path(tmp).write_text(json.dumps(res, indent=1))
     os.replace(tmp, out_path)
+
+
+def measure_data(out_path: str, repeats: int = 3) -> None:
+    """Cycles per dependent broadcast load (one sector) by load width and active lanes: whether the
+    L1 returns a request's data at a fixed number of bytes per SM cycle, and at which lane grouping."""
+    _, n_sm, mod, res, t, sink = _hit_table_setup()
+    for width in DATA_WIDTHS:
+        fn = mod.get_function(f"chase_data{width}")
+        for mask in DATA_MASKS:
+            for warps in DATA_WARPS:
+                r = res["results"][data_key(width, mask, warps)] = {
+                    "width": width, "lane_mask": mask, "active_lanes": bin(mask).count("1"), "warps_per_sm": warps,
+                    **_time_per_sm_chase(fn, mask, warps, n_sm, t, sink, repeats, "load")}
+                print(f"{data_key(width, mask, warps):20s} {r['cycles_per_load_median']:8.1f} cycles/load "
+                      f"({r['cycles_per_load_median'] / warps:6.2f} per warp; sm warps "
+                      f"{r['warps_on_sm_min']}-{r['warps_on_sm_max']})", flush=True)
+    _write_json_atomic(res, out_path)
+
+
+# the stage-overlap chase (measure-mix): a divergent 4-B chain (k lines) beside a broadcast 8- or 16-B chain
+MIX_LINES = (1, 2, 4, 8, 16)
+MIX_KERNELS = {"mix8": ("both", 8), "mix16": ("both", 16), "a": ("a", 16), "b8": ("b", 8), "b16": ("b", 16)}
+MIX_WARPS = (1, 32, 64)
+
+
+def mix_key(kernel: str, lines: int, warps: int) -> str:
+    return f"{kernel}_k{lines}_W{warps}"
+
+
+def measure_mix(out_path: str, repeats: int = 3) -> None:
+    """Cycles per loop trip of chase_mix (one load of each chain): whether the L1's tag lookups and data
+    returns of different requests overlap (two stages) or add up (one)."""
+    _, n_sm, mod, res, t, sink = _hit_table_setup()
+    for kernel, (mode, wb) in MIX_KERNELS.items():
+        fn = mod.get_function(f"chase_mix_{kernel}" if mode != "both" else f"chase_{kernel}")
+        for lines in (MIX_LINES if mode != "b" else (1,)):
+            for warps in MIX_WARPS:
+                r = res["results"][mix_key(kernel, lines, warps)] = {
+                    "kernel": kernel, "mode": mode, "width_b": wb, "lines_a": lines if mode != "b" else 0,
+                    "warps_per_sm": warps,
+                    **_time_per_sm_chase(fn, (32 // lines).bit_length() - 1, warps, n_sm, t, sink, repeats, "trip")}
+                print(f"{mix_key(kernel, lines, warps):16s} {r['cycles_per_trip_median']:8.1f} cycles/trip "
+                      f"({r['cycles_per_trip_median'] / warps:6.2f} per warp; sm warps "
+                      f"{r['warps_on_sm_min']}-{r['warps_on_sm_max']})", flush=True)
+    _write_json_atomic(res, out_path)
 
 
 # ---------------------------------------------------------------------------------- simulator side
@@ -561,6 +649,21 @@ def simulate_sm_one(preset_name: str, table: str, lines: int, warps: int, iters:
             "ro_hit_rate": st.hit_rate("ro"), "cycles": int(st.cycles)}
 
 
+def _ld_nc(b, p, table, width: int) -> None:
+    """The CUDA ld_nc<width>: p = the read-only load of 16-B entry p (4 B: its first word; 8 / 16 B:
+    the words XORed together, as the kernel folds them)."""
+    with b.scope():
+        addr = b.imad(b.shl(p, 2), 4, table)
+        if width == 4:
+            b.ld("ro", addr, out=p)
+            return
+        v = b.ld("ro", addr, width=width // 4)
+        if width == 8:
+            b.xor(v[0], v[1], out=p)
+        else:
+            b.xor(b.xor(v[0], v[1]), b.xor(v[2], v[3]), out=p)
+
+
 def chase_data_program(width: int, iters: int = SM_ITERS):
     """chase_data in the simulator's ISA: global warp w on SM s chases line (37 s + 17 w) mod 128 of the
     "hit" table (the GPU numbers warps per SM from a counter: other lines of the same L1-resident table); only the lanes in lane_mask run the two passes (each as nvcc unrolls the loop, 16 loads per
@@ -585,16 +688,7 @@ def chase_data_program(width: int, iters: int = SM_ITERS):
             i = b.mov(0)
             with b.while_(lambda: b.isetp("lt", i, iters)):
                 for _ in range(UNROLL):
-                    with b.scope():
-                        addr = b.imad(b.shl(p, 2), 4, table)
-                        if width == 4:
-                            b.ld("ro", addr, out=p)
-                            continue
-                        v = b.ld("ro", addr, width=width // 4)
-                        if width == 8:
-                            b.xor(v[0], v[1], out=p)
-                        else:
-                            b.xor(b.xor(v[0], v[1]), b.xor(v[2], v[3]), out=p)
+                    _ld_nc(b, p, table, width)
                 b.iadd(i, UNROLL, out=i)
     b.barrier()
     t1 = b.s2r("clock")
@@ -608,10 +702,19 @@ def simulate_data_one(preset_name: str, width: int, mask: int, warps: int, iters
     """chase_data on n_sm SMs of the preset with their share of L2 and DRAM bandwidth (the table is
     L1-resident after the warm-up pass), the register file sized for the GPU's two 1024-thread blocks
     per SM at 64 warps: median cycles per dependent load over the blocks."""
+    cyc, _ = _run_hit_chase(preset_name, chase_data_program(width, iters), warps, n_sm, {"lane_mask": mask},
+                            iters, overrides)
+    return {"cycles_per_load_median": float(np.median(cyc)), "cycles_per_load_min": float(cyc.min()),
+            "cycles_per_load_max": float(cyc.max())}
+
+
+def _run_hit_chase(preset_name: str, prog, warps: int, n_sm: int, args: dict, iters: int, overrides: dict):
+    """prog with `warps` warps on each of n_sm SMs of the preset, each with its share of L2 and DRAM
+    bandwidth, the "hit" table L2-resident, the register file sized for the GPU's two 1024-thread
+    blocks per SM at 64 warps: (the blocks' timed cycles per trip, the launch's stats)."""
     import gpu_timing_correlation as G
     from simt_sim.device import Device
 
-    prog = chase_data_program(width, iters)
     cfg = sim_config(preset_name, "l1", **overrides)  # one SM with its share: n_sm of them
     cfg = cfg.with_(n_sm=n_sm, l2_bank_bytes_per_cycle=cfg.l2_bank_bytes_per_cycle * n_sm,
                     dram_bytes_per_cycle=cfg.dram_bytes_per_cycle * n_sm,
@@ -622,10 +725,63 @@ def simulate_data_one(preset_name: str, width: int, mask: int, warps: int, iters
     G._warm_l2(dev, t, words.nbytes)
     blocks, threads = sm_shape(warps, n_sm)
     spans = dev.malloc(4 * blocks)
-    dev.launch(prog, blocks, threads, {"table": t, "lane_mask": mask, "spans": spans})
-    cyc = dev.download(spans, blocks).astype(np.int64) / iters
-    return {"cycles_per_load_median": float(np.median(cyc)), "cycles_per_load_min": float(cyc.min()),
-            "cycles_per_load_max": float(cyc.max())}
+    st = dev.launch(prog, blocks, threads, {"table": t, "spans": spans} | args)
+    return dev.download(spans, blocks).astype(np.int64) / iters, st
+
+
+def chase_mix_program(mode: str, width_b: int, iters: int = SM_ITERS):
+    """chase_mix in the simulator's ISA: warp slot w (global warp number, as chase_data) on SM s; chain A
+    (mode "both" or "a") is lane group g's line (37 s + 17 (w k + g)) mod 128 of the "hit" table with 4-B
+    loads, chain B (mode "both" or "b") the warp's line (37 s + 17 w + 64) mod 128 with width_b-byte
+    broadcasts; the two passes' loops unrolled 16 times, each trip one load of each chain."""
+    from simt_sim.builder import KernelBuilder
+
+    if iters % UNROLL:
+        raise ValueError(f"iters must be a multiple of {UNROLL}, got {iters}")
+    b = KernelBuilder(f"chase_mix_{mode}{width_b}")
+    b.declare_params("table", "group_shift", "spans")
+    smid, tid = b.s2r("smid"), b.s2r("tid")
+    warp = b.iadd(b.imul(b.s2r("ctaid"), b.shr(b.s2r("ntid"), 5)), b.shr(tid, 5))
+    shift = b.param("group_shift")
+    chain_a = b.iadd(b.imul(warp, b.shr(b.mov(32), shift)), b.shr(b.and_(tid, 31), shift))
+    pa = b.shl(b.and_(b.iadd(b.imul(smid, 37), b.imul(chain_a, 17)), 127), 3)
+    pb = b.shl(b.and_(b.iadd(b.iadd(b.imul(smid, 37), b.imul(warp, 17)), 64), 127), 3)
+    table = b.param("table")
+    t0 = None
+    for phase in range(2):
+        b.barrier()
+        if phase == 1:
+            t0 = b.s2r("clock")
+        i = b.mov(0)
+        with b.while_(lambda: b.isetp("lt", i, iters)):
+            for _ in range(UNROLL):
+                if mode != "b":
+                    _ld_nc(b, pa, table, 4)
+                if mode != "a":
+                    _ld_nc(b, pb, table, width_b)
+            b.iadd(i, UNROLL, out=i)
+    b.barrier()
+    t1 = b.s2r("clock")
+    with b.if_(b.isetp("eq", tid, 0)):
+        b.st("global", b.imad(b.s2r("ctaid"), 4, b.param("spans")), b.isub(t1, t0))
+    return b.build()
+
+
+def simulate_mix_one(preset_name: str, mode: str, width_b: int, lines: int, warps: int, iters: int = SM_ITERS,
+                     n_sm: int = 2, **overrides) -> dict:
+    """chase_mix on n_sm SMs of the preset with their share of L2 and DRAM bandwidth (as simulate_data_one):
+    median cycles per loop trip over the blocks."""
+    cyc, st = _run_hit_chase(preset_name, chase_mix_program(mode, width_b, iters), warps, n_sm,
+                             {"group_shift": (32 // lines).bit_length() - 1}, iters, overrides)
+    return {"cycles_per_trip_median": float(np.median(cyc)), "cycles_per_trip_min": float(cyc.min()),
+            "cycles_per_trip_max": float(cyc.max()), "l1_tag_lookups": int(st.memory["l1_tag_lookups"])}
+
+
+def simulate_mix(measured_path: str, out_path: str, preset_name: str | None = None, **overrides) -> None:
+    """Every measured chase_mix configuration (resumes from out_path)."""
+    _simulate_each(measured_path, out_path, preset_name, lambda name, m, iters: simulate_mix_one(
+        name, m["mode"], m["width_b"], max(m["lines_a"], 1), m["warps_per_sm"], iters, **overrides),
+        field="cycles_per_trip_median")
 
 
 def simulate_data(measured_path: str, out_path: str, preset_name: str | None = None) -> None:
@@ -634,7 +790,8 @@ def simulate_data(measured_path: str, out_path: str, preset_name: str | None = N
         name, m["width"], m["lane_mask"], m["warps_per_sm"], iters))
 
 
-def _simulate_each(measured_path: str, out_path: str, preset_name: str | None, one) -> None:
+def _simulate_each(measured_path: str, out_path: str, preset_name: str | None, one,
+                   field: str = "cycles_per_load_median") -> None:
     """one(preset, measured record, iters) for every measured configuration not yet in out_path, each
     result written as it comes (atomically: an interrupted run resumes)."""
     measured = json.loads(Path(measured_path).read_text())
@@ -646,7 +803,7 @@ def _simulate_each(measured_path: str, out_path: str, preset_name: str | None, o
         if k in out["results"]:
             continue
         r = out["results"][k] = one(preset_name, m, measured["iters"])
-        print(f"{k:20s} sim {r['cycles_per_load_median']:8.1f}  gpu {m['cycles_per_load_median']:8.1f}", flush=True)
+        print(f"{k:20s} sim {r[field]:8.1f}  gpu {m[field]:8.1f}", flush=True)
         tmp = out_path + ".tmp"
         Path(tmp).write_text(json.dumps(out, indent=1))
         os.replace(tmp, out_path)
@@ -659,7 +816,20 @@ def table_data(measured_path: str, simulated_path: str) -> str:
                          for w in DATA_WIDTHS for mk in DATA_MASKS], DATA_WARPS)
 
 
-def _warps_table(measured_path: str, simulated_path: str, head: str, rule: str, rows: list, warps) -> str:
+def table_mix(measured_path: str, simulated_path: str) -> str:
+    """GPU against simulated cycles per loop trip of chase_mix, per kernel and chain A's lines."""
+    rows = []
+    for kernel, (mode, wb) in MIX_KERNELS.items():
+        what = {"both": f"4-B A + {wb}-B B", "a": "4-B A only", "b": f"{wb}-B B only"}[mode]
+        for lines in (MIX_LINES if mode != "b" else (1,)):
+            rows.append((f"| {what} | {lines if mode != 'b' else '-'} |",
+                         lambda n, kernel=kernel, lines=lines: mix_key(kernel, lines, n)))
+    return _warps_table(measured_path, simulated_path, "| chains | A's lines |", "|---|---:|", rows, MIX_WARPS,
+                        field="cycles_per_trip_median")
+
+
+def _warps_table(measured_path: str, simulated_path: str, head: str, rule: str, rows: list, warps,
+                 field: str = "cycles_per_load_median") -> str:
     """One row per (label, key(warps)), a GPU and a simulated cycles-per-load column per warp count."""
     m = json.loads(Path(measured_path).read_text())
     s = json.loads(Path(simulated_path).read_text())
@@ -669,7 +839,7 @@ def _warps_table(measured_path: str, simulated_path: str, head: str, rule: str, 
         cells = []
         for w in warps:
             g, v = m["results"].get(k(w)), s["results"].get(k(w))
-            cells += [f"{g['cycles_per_load_median']:.1f}" if g else "-", f"{v['cycles_per_load_median']:.1f}" if v else "-"]
+            cells += [f"{g[field]:.1f}" if g else "-", f"{v[field]:.1f}" if v else "-"]
         out.append(label + " " + " | ".join(cells) + " |")
     return "\n".join(out)
 
@@ -775,7 +945,9 @@ def main(argv=None) -> int:
     p.add_argument("out")
     p = sub.add_parser("measure-data")
     p.add_argument("out")
-    for name in ("simulate-sm", "table-sm", "simulate-data", "table-data"):
+    p = sub.add_parser("measure-mix")
+    p.add_argument("out")
+    for name in ("simulate-sm", "table-sm", "simulate-data", "table-data", "simulate-mix", "table-mix"):
         p = sub.add_parser(name)
         p.add_argument("measured")
         p.add_argument("out" if name.startswith("simulate") else "simulated")
@@ -796,6 +968,8 @@ def main(argv=None) -> int:
         measure_sm(a.out)
     elif a.cmd == "measure-data":
         measure_data(a.out)
+    elif a.cmd == "measure-mix":
+        measure_mix(a.out)
     elif a.cmd == "simulate-sm":
         simulate_sm(a.measured, a.out, a.preset)
     elif a.cmd == "table-sm":
@@ -804,6 +978,10 @@ def main(argv=None) -> int:
         simulate_data(a.measured, a.out, a.preset)
     elif a.cmd == "table-data":
         print(table_data(a.measured, a.simulated))
+    elif a.cmd == "simulate-mix":
+        simulate_mix(a.measured, a.out, a.preset)
+    elif a.cmd == "table-mix":
+        print(table_mix(a.measured, a.simulated))
     elif a.cmd == "simulate":
         simulate(a.measured, a.out, a.preset)
     elif a.cmd == "docs":

@@ -68,6 +68,7 @@ FIELD_RULES = {
     "l1_tag_line_bytes": ("int", POSITIVE), "l1_tag_cycles_per_line": ("number", 0),
     "l1_tag_line_spacing": ("number", 0), "l1_load_cycles_per_word": ("number", 0),
     "l1_vector_load_latency": ("number", 0), "l1_load_group_latency": ("number", 0),
+    "l1_data_stage_pipelined": ("bool", None),
     "sector_bytes": ("int", POSITIVE),
     "l2_bytes": ("int", POSITIVE), "l2_line": ("int", POSITIVE), "l2_ways": ("int", POSITIVE),
     "l2_banks": ("int", POSITIVE), "l2_hit_latency": ("int", 1), "l2_bank_bytes_per_cycle": ("number", POSITIVE),
@@ -175,6 +176,11 @@ class GPUConfig:
     l1_load_cycles_per_word: float = 0.0
     l1_vector_load_latency: float = 0.0
     l1_load_group_latency: float = 0.0
+    # False: the tag and data stages are one resource, a load holding it max(tag lines, data) cycles;
+    # True: the data stage is a pipeline stage of its own after the tag stage (its own queue), so one
+    # request's tag lookups overlap another's data, and a load whose data wait behind earlier requests'
+    # data arrives that much later.
+    l1_data_stage_pipelined: bool = False
     replays: bool = True  # every transaction after the first costs an issue slot (Fermi/Kepler)
     sector_bytes: int = 32
     # -- L2 (shared, banked by address) -------------------------------------------------------------------
@@ -220,9 +226,10 @@ class GPUConfig:
              "sector_bytes must be a power of two no larger than the lines")
         need(_pow2(self.l1_tag_line_bytes) and self.l1_tag_line_bytes >= self.sector_bytes,
              "l1_tag_line_bytes must be a power of two no smaller than sector_bytes")
-        need((self.l1_load_cycles_per_word == 0 and self.l1_vector_load_latency == 0 and self.l1_load_group_latency == 0)
-             or self.l1_tag_cycles_per_line > 0, "l1_load_cycles_per_word, l1_vector_load_latency and "
-             "l1_load_group_latency need the L1 tag stage (l1_tag_cycles_per_line > 0): the data stage is its partner")
+        need((self.l1_load_cycles_per_word == 0 and self.l1_vector_load_latency == 0 and self.l1_load_group_latency == 0
+              and not self.l1_data_stage_pipelined)
+             or self.l1_tag_cycles_per_line > 0, "l1_load_cycles_per_word, l1_vector_load_latency, "
+             "l1_load_group_latency and l1_data_stage_pipelined need the L1 tag stage (l1_tag_cycles_per_line > 0): the data stage is its partner")
         need(self.shared_banks in (16, 32), "shared_banks must be 16 or 32")
         need(self.two_level_active >= 1, "two_level_active must be >= 1")
         need(_pow2(self.dram_interleave) and self.dram_interleave >= self.l2_line, "dram_interleave: power of two >= l2_line")

@@ -239,6 +239,7 @@ class Device:
             fcfg[K.FC_TAG_CYCLES], fcfg[K.FC_TAG_SPACING] = cfg.l1_tag_cycles_per_line, cfg.l1_tag_line_spacing
             fcfg[K.FC_DATA_CYCLES], fcfg[K.FC_VEC_LAT] = cfg.l1_load_cycles_per_word, cfg.l1_vector_load_latency
             fcfg[K.FC_GROUP_LAT] = cfg.l1_load_group_latency
+            fcfg[K.FC_DATA_PIPELINED] = 1.0 if cfg.l1_data_stage_pipelined else 0.0
             fcfg[K.FC_LEVEL_HIT + S.LEVEL_L1] = cfg.l1_hit_latency
             fcfg[K.FC_LEVEL_HIT + S.LEVEL_RO] = cfg.l1_hit_latency if cfg.ro_via_l1 else cfg.ro_hit_latency
             fcfg[K.FC_LEVEL_HIT + S.LEVEL_L2] = der["l2_hit"]
@@ -299,7 +300,7 @@ class Device:
         seed = 0 if self.memory_jitter_seed is None else int(self.memory_jitter_seed)
         rng = np.array([(seed * 0x9E3779B97F4A7C15 + 0x2545F4914F6CDD1D) & 0xFFFFFFFFFFFFFFFF or 1], np.uint64)
         ms = S.MemSys(self._mem, np.zeros(max(1, n_sm * bps * shared_words), np.uint32), (l1, ro, l2), l2_bank_free,
-                      dram_free, mshr, np.zeros(n_sm, np.float64), starts[order], ends[order], rng)
+                      dram_free, mshr, np.zeros(n_sm, np.float64), np.zeros(n_sm, np.float64), starts[order], ends[order], rng)
         ctrs = S.Counters(np.zeros((n_regions, E.N_COUNTERS), np.int64), np.zeros((n_regions, 33), np.int64),
                           np.zeros((n_regions, E.N_WARP_STATES), np.int64), np.zeros(E.N_SCHED_STATES, np.int64),
                           np.zeros(M.N_MEM_COUNTERS, np.int64), np.zeros(M.N_MEM_FCOUNTERS, np.float64),

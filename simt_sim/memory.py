@@ -32,8 +32,8 @@ MC_MSHR_STALL_EVENTS, MC_ATOMICS, MC_ATOMIC_CONFLICTS, MC_SHARED_REQUESTS, MC_SH
 MC_L1_WRITEBACK, MC_L1_EVICT_ON_WRITE, MC_MSHR_MERGES, MC_L1_TAG_LOOKUPS = 17, 18, 19, 20
 N_MEM_COUNTERS = 21
 # float accumulators in mem_fctr
-MF_DRAM_BUSY, MF_L2_BUSY, MF_MSHR_WAIT, MF_L1_TAG_WAIT, MF_L1_STAGE_BUSY = 0, 1, 2, 3, 4
-N_MEM_FCOUNTERS = 5
+MF_DRAM_BUSY, MF_L2_BUSY, MF_MSHR_WAIT, MF_L1_TAG_WAIT, MF_L1_STAGE_BUSY, MF_L1_DATA_BUSY, MF_L1_DATA_WAIT = range(7)
+N_MEM_FCOUNTERS = 7
 # access counters of each per-SM level: (accesses, hits, misses)
 LEVEL_COUNTERS = ((MC_L1_ACCESS, MC_L1_HIT, MC_L1_MISS), (MC_RO_ACCESS, MC_RO_HIT, MC_RO_MISS))
 assert all(LEVEL_COUNTERS[k] == (3 * k, 3 * k + 1, 3 * k + 2) for k in range(2))
@@ -656,8 +656,17 @@ def _global_timing(space, is_load, is_store, n_words, mask, nbytes, sm, cycle, i
         busy = n_tag * tag_cycles
         if is_load:
             # the data stage returns one 32-bit word per lane per FC_DATA_CYCLES (0: not modelled),
-            # whatever the lanes
-            busy = max(busy, (nbytes >> 2) * fcfg[K.FC_DATA_CYCLES])
+            # whatever the lanes: in the tag stage's time (one resource), or in a stage of its own
+            # after it (pipelined), whose queue delays this load's data
+            data = (nbytes >> 2) * fcfg[K.FC_DATA_CYCLES]
+            mem_fctr[MF_L1_DATA_BUSY] += data
+            if fcfg[K.FC_DATA_PIPELINED] != 0.0:
+                d_start = max(t_start, ms.data_free[sm])
+                ms.data_free[sm] = d_start + data
+                mem_fctr[MF_L1_DATA_WAIT] += d_start - t_start
+                done += d_start - t_start
+            else:
+                busy = max(busy, data)
             if nbytes > 4:  # a vector load's lanes return in groups of 128 B / nbytes lanes
                 lanes = 128 // nbytes
                 lane_bits = (np.int64(1) << lanes) - 1

@@ -22,7 +22,7 @@ MEM_COUNTER_NAMES = ("l1_accesses", "l1_hits", "l1_misses", "ro_accesses", "ro_h
                      "mshr_stall_events", "atomics", "atomic_conflicts", "shared_requests", "shared_bank_conflicts",
                      "l1_writebacks", "l1_evict_on_write", "hits_on_inflight_lines", "l1_tag_lookups")
 MEM_FCOUNTER_NAMES = ("dram_busy_cycles", "l2_busy_cycles", "mshr_wait_cycles", "l1_tag_wait_cycles",
-                      "l1_stage_busy_cycles")
+                      "l1_stage_busy_cycles", "l1_data_busy_cycles", "l1_data_wait_cycles")
 assert len(COUNTER_NAMES) == E.N_COUNTERS and len(WARP_STATE_NAMES) == E.N_WARP_STATES
 assert len(SCHED_STATE_NAMES) == E.N_SCHED_STATES and len(MEM_COUNTER_NAMES) == M.N_MEM_COUNTERS
 

@@ -403,6 +403,38 @@ def test_316_exact_l1_data_stage_timing():
     dev = Device(H100.with_(n_sm=1))
     st = dev.launch(b.build(), 1, 32, {"dst": dev.malloc(16)})
     assert st.memory["l1_stage_busy_cycles"] == 1.0 and st.memory["l1_tag_lookups"] == 1
-    for knob in ("l1_load_cycles_per_word", "l1_vector_load_latency", "l1_load_group_latency"):
+    for knob in ("l1_load_cycles_per_word", "l1_vector_load_latency", "l1_load_group_latency",
+                 "l1_data_stage_pipelined"):
         with pytest.raises(ConfigError, match="need the L1 tag stage"):
-            GTX590.with_(**{knob: 1.0})
+            GTX590.with_(**{knob: 1.0 if knob != "l1_data_stage_pipelined" else True})
+
+
+def test_317_exact_pipelined_l1_data_stage():
+    """With l1_data_stage_pipelined the data stage has its own queue after the tag stage: a request's
+    tag lookups hold the tag stage only, and a load waits in the data stage behind earlier data."""
+    from simt_sim.config import H100
+
+    def run(words, mask, threads, pipelined):
+        dev = Device(H100.with_(n_sm=1, l1_data_stage_pipelined=pipelined))
+        src = dev.upload(np.zeros(64, np.uint32))
+        out = dev.malloc(8 * threads)
+        st = dev.launch(_data_stage_kernel(words), 1, threads, {"src": src, "out": out, "lane_mask": mask})
+        t = dev.download(out, 2 * threads, np.int32).reshape(-1, 2)
+        return st.memory, (t[::32, 1] - t[::32, 0]).tolist()
+
+    # one warp: nothing waits, so the latencies are test_316's (38 for 4 B, 48 for 16 B), but the tag
+    # stage is busy only for the lines: 16-B loads 2 x 1 + stores 2 x 2 = 6 (one stage: 12); the data
+    # stage 2 loads x 4 words = 8
+    m, dt = run(4, 0xFFFFFFFF, 32, True)
+    assert dt == [48] and (m["l1_stage_busy_cycles"], m["l1_data_busy_cycles"]) == (6.0, 8.0)
+    m, dt = run(1, 0xFFFFFFFF, 32, True)
+    assert dt == [38] and (m["l1_stage_busy_cycles"], m["l1_data_busy_cycles"]) == (6.0, 2.0)
+    # two warps' 16-B loads in one cycle: warp 1 waits 1 cycle for warp 0's one tag line, then 3 more in
+    # the data stage for the rest of warp 0's 4 words (4 in all, as in one stage: [48, 52]); warm-up and
+    # timed load: tag waits 2 x 1, data waits 2 x 3; one stage: tag waits 2 x 4, no data wait
+    m, dt = run(4, 0xFFFFFFFF, 64, True)
+    assert dt == [48, 52] and (m["l1_tag_wait_cycles"], m["l1_data_wait_cycles"]) == (2.0, 6.0)
+    m, dt = run(4, 0xFFFFFFFF, 64, False)
+    assert dt == [48, 52] and (m["l1_tag_wait_cycles"], m["l1_data_wait_cycles"]) == (8.0, 0.0)
+    # the data stage's busy time is counted in both modes: 4 loads x 4 words = 16
+    assert m["l1_data_busy_cycles"] == 16.0 and m["l1_stage_busy_cycles"] == 4 * 4 + 2 * 2 * 2

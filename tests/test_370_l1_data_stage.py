@@ -99,3 +99,20 @@ def test_374_docs_tables_are_the_files():
         return text.split(begin)[1].split(end)[0].strip()
     assert block(*LB.DATA_DOC) == LB.table_data(*LB.DATA_FILES).strip()
     assert block(*LB.SM_DOC) == LB.table_sm(*LB.SM_FILES).strip()
+
+
+def test_375_the_two_l1_stage_models_part_on_the_mixed_chase():
+    """chase_mix on the simulator, 64 warps per SM, a divergent 4-B load over 4 lines beside a 16-B
+    broadcast per trip. One stage (l1_data_stage_pipelined False) holds each load max(lines, words):
+    4 + max(1, 4) = 8 cycles per trip and warp; a pipelined data stage sums each stage apart, the tag
+    stage 4 + 1 = 5 lines and the data stage 1 + 4 = 5 words: 5. Alone each chain is the same in both."""
+    per_warp = {}
+    for pipelined in (False, True):
+        for mode, lines in (("both", 4), ("a", 4), ("b", 1)):
+            r = LB.simulate_mix_one("H200", mode, 16, lines, 64, l1_data_stage_pipelined=pipelined)
+            per_warp[pipelined, mode] = r["cycles_per_trip_median"] / 64
+    assert per_warp[False, "both"] == pytest.approx(8.0, abs=0.05)
+    assert per_warp[True, "both"] == pytest.approx(5.0, abs=0.05)
+    for mode, cycles in (("a", 4.0), ("b", 4.0)):  # 4 lines; 4 words
+        assert per_warp[False, mode] == pytest.approx(cycles, abs=0.05) and \
+            per_warp[True, mode] == pytest.approx(cycles, abs=0.05)

@@ -778,10 +778,10 @@ def simulate_mix_one(preset_name: str, mode: str, width_b: int, lines: int, warp
 
 
 def simulate_mix(measured_path: str, out_path: str, preset_name: str | None = None, **overrides) -> None:
-    """Every measured chase_mix configuration (resumes from out_path)."""
+    """Every measured chase_mix configuration (resumes from out_path; overrides: preset fields, recorded)."""
     _simulate_each(measured_path, out_path, preset_name, lambda name, m, iters: simulate_mix_one(
         name, m["mode"], m["width_b"], max(m["lines_a"], 1), m["warps_per_sm"], iters, **overrides),
-        field="cycles_per_trip_median")
+        field="cycles_per_trip_median", overrides=overrides)
 
 
 def simulate_data(measured_path: str, out_path: str, preset_name: str | None = None) -> None:
@@ -791,14 +791,15 @@ def simulate_data(measured_path: str, out_path: str, preset_name: str | None = N
 
 
 def _simulate_each(measured_path: str, out_path: str, preset_name: str | None, one,
-                   field: str = "cycles_per_load_median") -> None:
+                   field: str = "cycles_per_load_median", overrides: dict | None = None) -> None:
     """one(preset, measured record, iters) for every measured configuration not yet in out_path, each
     result written as it comes (atomically: an interrupted run resumes)."""
     measured = json.loads(Path(measured_path).read_text())
     if preset_name is None:
         preset_name = "H200" if "H200" in measured["device"] else "H100"
     out = json.loads(Path(out_path).read_text()) if Path(out_path).exists() else \
-        {"preset": preset_name, "iters": measured["iters"], "n_sm": measured["n_sm"], "results": {}}
+        {"preset": preset_name, "iters": measured["iters"], "n_sm": measured["n_sm"], "results": {},
+         **({"overrides": overrides} if overrides else {})}
     for k, m in measured["results"].items():
         if k in out["results"]:
             continue
@@ -816,16 +817,26 @@ def table_data(measured_path: str, simulated_path: str) -> str:
                          for w in DATA_WIDTHS for mk in DATA_MASKS], DATA_WARPS)
 
 
-def table_mix(measured_path: str, simulated_path: str) -> str:
-    """GPU against simulated cycles per loop trip of chase_mix, per kernel and chain A's lines."""
-    rows = []
+def table_mix(measured_path: str, *simulated_paths: str) -> str:
+    """GPU against simulated cycles per loop trip of chase_mix, per warp, per kernel and chain A's lines:
+    one simulated column per file (the one-stage and the pipelined data stage, as labelled in each)."""
+    m = json.loads(Path(measured_path).read_text())
+    sims = [json.loads(Path(f).read_text()) for f in simulated_paths]
+    labels = ["pipelined" if x.get("overrides", {}).get("l1_data_stage_pipelined") else "one stage" for x in sims]
+    out = ["| chains | A's lines | " + " | ".join(f"{w} warp{'s' if w > 1 else ''}/SM GPU | " + " | ".join(labels)
+                                                for w in MIX_WARPS) + " |",
+           "|---|---:|" + ("---:|" * (1 + len(sims))) * len(MIX_WARPS)]
     for kernel, (mode, wb) in MIX_KERNELS.items():
         what = {"both": f"4-B A + {wb}-B B", "a": "4-B A only", "b": f"{wb}-B B only"}[mode]
         for lines in (MIX_LINES if mode != "b" else (1,)):
-            rows.append((f"| {what} | {lines if mode != 'b' else '-'} |",
-                         lambda n, kernel=kernel, lines=lines: mix_key(kernel, lines, n)))
-    return _warps_table(measured_path, simulated_path, "| chains | A's lines |", "|---|---:|", rows, MIX_WARPS,
-                        field="cycles_per_trip_median")
+            cells = []
+            for w in MIX_WARPS:
+                k = mix_key(kernel, lines, w)
+                for rec in [m] + sims:
+                    v = rec["results"].get(k)
+                    cells.append(f"{v['cycles_per_trip_median'] / w:.2f}" if v else "-")
+            out.append(f"| {what} | {lines if mode != 'b' else '-'} | " + " | ".join(cells) + " |")
+    return "\n".join(out)
 
 
 def _warps_table(measured_path: str, simulated_path: str, head: str, rule: str, rows: list, warps,
@@ -947,12 +958,17 @@ def main(argv=None) -> int:
     p.add_argument("out")
     p = sub.add_parser("measure-mix")
     p.add_argument("out")
-    for name in ("simulate-sm", "table-sm", "simulate-data", "table-data", "simulate-mix", "table-mix"):
+    for name in ("simulate-sm", "table-sm", "simulate-data", "table-data", "simulate-mix"):
         p = sub.add_parser(name)
         p.add_argument("measured")
         p.add_argument("out" if name.startswith("simulate") else "simulated")
         if name.startswith("simulate"):
             p.add_argument("--preset")
+    sub.choices["simulate-mix"].add_argument("--pipelined", action="store_true",
+                                             help="with l1_data_stage_pipelined (recorded in the file)")
+    p = sub.add_parser("table-mix")
+    p.add_argument("measured")
+    p.add_argument("simulated", nargs="+")
     p = sub.add_parser("simulate")
     p.add_argument("measured")
     p.add_argument("out")
@@ -979,9 +995,9 @@ def main(argv=None) -> int:
     elif a.cmd == "table-data":
         print(table_data(a.measured, a.simulated))
     elif a.cmd == "simulate-mix":
-        simulate_mix(a.measured, a.out, a.preset)
+        simulate_mix(a.measured, a.out, a.preset, **({"l1_data_stage_pipelined": True} if a.pipelined else {}))
     elif a.cmd == "table-mix":
-        print(table_mix(a.measured, a.simulated))
+        print(table_mix(a.measured, *a.simulated))
     elif a.cmd == "simulate":
         simulate(a.measured, a.out, a.preset)
     elif a.cmd == "docs":

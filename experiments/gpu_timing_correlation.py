@@ -1078,6 +1078,10 @@ def simulate(measured: str, out: str, n_sm: int, jobs: int, only: list[str] | No
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
     res = json.loads(Path(out).read_text()) if Path(out).exists() else {}
+    mixed = [k for k, r in res.items() if r.get("overrides", {}) != (overrides or {})]
+    if mixed:  # resuming with other overrides would mix two models in one file
+        raise SystemExit(f"{out}: {len(mixed)} records (e.g. {mixed[0]}) were simulated with overrides "
+                         f"{res[mixed[0]].get('overrides', {})}, not {overrides or {}}: use another file")
     meas = json.loads(Path(measured).read_text())
     # the kernels the study compares first, so that an interrupted sweep covers every scene and generation
     first = ("while_while", "speculative_1", "dynamic_fetch_50", "batch", "persistent", "if_if")
@@ -1570,8 +1574,9 @@ def main(argv=None) -> int:
     p.add_argument("--jobs", type=int, default=2)
     p.add_argument("--only", nargs="*", help="configurations whose key contains one of these")
     p.add_argument("--skip", nargs="*", help="configuration keys (scene/generation/kernel) to leave out")
-    p.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE",
-                   help="preset fields to change (JSON values: --set l1_data_stage_pipelined=true), recorded")
+    p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                   help="a preset field to change, repeatable (a JSON value: --set l1_data_stage_pipelined=true; "
+                        "applied after the scaling to the simulated SMs, so bandwidths are per simulated card); recorded")
     p.add_argument("--port-ray-setup", action=argparse.BooleanOptionalAction, default=PORT_RAY_SETUP,
                    help="the ports' 1/d (PORT_RAY_SETUP, the default)")
     p.add_argument("--port-tris-reload", action=argparse.BooleanOptionalAction, default=PORT_TRIS_RELOAD,
@@ -1604,7 +1609,10 @@ def main(argv=None) -> int:
         ncu_parse(a.csv, a.manifest, a.out)
     elif a.cmd == "simulate":
         PORT_RAY_SETUP, PORT_TRIS_RELOAD = a.port_ray_setup, a.port_tris_reload  # the worker processes fork with them
-        simulate(a.measured, a.out, a.sms, a.jobs, a.only, a.skip, parse_sets(a.set))
+        overrides = parse_sets(a.set)
+        from simt_sim.config import H100
+        H100.with_(**overrides)  # an unknown field or a bad value fails here, not in the workers
+        simulate(a.measured, a.out, a.sms, a.jobs, a.only, a.skip, overrides)
     elif a.cmd == "adopt-depth-first":
         adopt_depth_first(a.measured, a.ncu, a.new_measured, a.new_ncu, a.note)
     elif a.cmd == "table":

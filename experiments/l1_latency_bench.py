@@ -800,6 +800,8 @@ def _simulate_each(measured_path: str, out_path: str, preset_name: str | None, o
     out = json.loads(Path(out_path).read_text()) if Path(out_path).exists() else \
         {"preset": preset_name, "iters": measured["iters"], "n_sm": measured["n_sm"], "results": {},
          **({"overrides": overrides} if overrides else {})}
+    if out.get("overrides", {}) != (overrides or {}):  # resuming with other overrides would mix two models
+        raise SystemExit(f"{out_path} was simulated with overrides {out.get('overrides', {})}, not {overrides or {}}")
     for k, m in measured["results"].items():
         if k in out["results"]:
             continue

@@ -177,7 +177,8 @@ class GPUConfig:
     l1_vector_load_latency: float = 0.0
     l1_load_group_latency: float = 0.0
     # False: the tag and data stages are one resource, a load holding it max(tag lines, data) cycles;
-    # True: the data stage is a pipeline stage of its own after the tag stage (its own queue), so one
+    # True: the data stage is a stage of its own beside the tag stage, with its own queue that a request
+    # joins when its tag lookups start (the data of its first line follow its first lookup), so one
     # request's tag lookups overlap another's data, and a load whose data wait behind earlier requests'
     # data arrives that much later.
     l1_data_stage_pipelined: bool = False

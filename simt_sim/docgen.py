@@ -78,7 +78,7 @@ FIELD_DOCS: dict[str, tuple[str, str]] = {
     "l1_load_cycles_per_word": ("SM cycles", "the L1 data stage (with the tag stage): a load holds the SM's stage this long per 32-bit word per lane (4-/8-/16-B: 1/2/4 cycles, whatever the active lanes; 0: not modelled)"),
     "l1_vector_load_latency": ("core cycles", "with the data stage: the extra latency of an 8- or 16-B load over a 4-B one"),
     "l1_load_group_latency": ("core cycles", "with the data stage: the extra latency per further group of 128 B / width lanes with an active lane (quarter-warps for 16 B, half-warps for 8 B)"),
-    "l1_data_stage_pipelined": ("", "with the data stage: True, it is a pipeline stage of its own after the tag stage (one request's tag lookups overlap another's data; a load's wait for earlier data delays it); False, one stage held max(tag lines, words) per load"),
+    "l1_data_stage_pipelined": ("", "with the data stage: True, it is a stage of its own beside the tag stage, joined when the request's tag lookups start (one request's tag lookups overlap another's data; a load's wait for earlier data delays it); False, one stage held max(tag lines, words) per load"),
     "replays": ("", "each L1-line-sized block a memory instruction touches beyond the first costs an issue slot"),
     "sector_bytes": ("bytes", "sector size (uncached accesses, sector counts)"),
     "l2_bytes": ("bytes", "L2 size (all banks)"),

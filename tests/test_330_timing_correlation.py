@@ -373,3 +373,17 @@ def test_335_every_preset_streams_and_caches_at_published_or_measured_rates():
     assert h100["dram_stream"]["gbps"] == pytest.approx(measured["dram_read_gbps"], rel=0.10)
     # GTX680: 64 MSHRs per SMX held a stream to 34% of peak; now the DRAM limits it
     assert res["GTX680"]["dram_stream"]["gbps"] >= 0.9 * res["GTX680"]["peak_dram_gbps"]
+
+
+def test_369_simulate_overrides_are_parsed_checked_and_never_mixed(tmp_path):
+    assert G.parse_sets(["l1_data_stage_pipelined=true", "l2_hit_latency=300"]) == \
+        {"l1_data_stage_pipelined": True, "l2_hit_latency": 300}
+    for bad in ("l1_data_stage_pipelined", "=1", "x=not-json"):
+        with pytest.raises(SystemExit, match="--set"):
+            G.parse_sets([bad])
+    # a file whose records ran with other overrides is refused before anything is simulated
+    out = tmp_path / "sim.json"
+    out.write_text(json.dumps({"sibenik/1/while_while@132": {"mrays_per_s": 1.0}}))
+    with pytest.raises(SystemExit, match="overrides"):
+        G.simulate(str(RESULTS / "timing_measured.json"), str(out), 132, 1,
+                   overrides={"l1_data_stage_pipelined": True})

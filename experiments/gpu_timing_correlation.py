@@ -1360,6 +1360,43 @@ def adoption_markdown(rows: list[dict]) -> str:
 
 PHASES = ("collect", "compact", "intersect")
 PHASE_DOC_BEGIN, PHASE_DOC_END = "<!-- batch-phases:begin -->", "<!-- batch-phases:end -->"
+PIPE_DOC_BEGIN, PIPE_DOC_END = "<!-- pipelined-data-stage:begin -->", "<!-- pipelined-data-stage:end -->"
+
+
+def l1_stage_fit(ncu: dict, simulated: dict, n_sm: int = 132) -> dict:
+    """The simulated L1's busier stage (`l1_tag_busy`) against ncu's L1TEX throughput (% of peak over the
+    elapsed cycles), per profiled configuration: {config: (ncu, simulated)} and the median / largest
+    absolute difference."""
+    pairs = {k: (ncu[k]["l1tex__throughput.avg.pct_of_peak_sustained_elapsed"] / 100,
+                 simulated[f"{k}@{n_sm}"]["l1_tag_busy"])
+             for k in sorted(ncu) if not k.startswith("_") and f"{k}@{n_sm}" in simulated}
+    diffs = [abs(b - a) for a, b in pairs.values()]
+    return {"pairs": pairs, "compared": len(pairs), "median_abs_diff": float(np.median(diffs)),
+            "max_abs_diff": float(max(diffs)), "median_diff": float(np.median([b - a for a, b in pairs.values()]))}
+
+
+def pipelined_markdown(measured: dict, ncu: dict, one_stage: dict, pipelined: dict, queued: dict | None,
+                       n_sm=COMPARED_SMS) -> str:
+    """The what-if of the pipelined L1 data stage on the whole card: the speed before (one stage) and
+    after, per group of configurations, the ranking and limiter verdicts, and the L1 stage's busy share
+    against ncu's L1TEX throughput."""
+    c0 = compare(measured, ncu, one_stage, n_sm, queued)["summary"]
+    c1 = compare(measured, ncu, pipelined, n_sm, queued)["summary"]
+    f0, f1 = l1_stage_fit(ncu, one_stage), l1_stage_fit(ncu, pipelined)
+    same = lambda c: sum(v["same_fastest"] for v in c["ranking"].values())  # noqa: E731
+    out = [adoption_markdown(adoption_rows(measured, ncu, pipelined, one_stage, n_sm, queued)), "",
+           f"Same fastest kernel by events {same(c0)} / {same(c1)} of {len(c1['ranking'])} scene-generations, "
+           f"queued {c0['same_fastest_queued']} / {c1['same_fastest_queued']}; limiter verdicts "
+           f"{c0['limiter_agree']} / {c1['limiter_agree']} of {c1['limiter_compared']}; Pearson r "
+           f"{c0['pearson_mrays']:.4f} / {c1['pearson_mrays']:.4f}. The L1's busier stage against ncu's L1TEX "
+           f"throughput ({f1['compared']} profiled configurations): median difference {f0['median_diff']:+.3f} / "
+           f"{f1['median_diff']:+.3f}, median absolute {f0['median_abs_diff']:.3f} / {f1['median_abs_diff']:.3f}, "
+           f"largest {f0['max_abs_diff']:.3f} / {f1['max_abs_diff']:.3f} (one stage / pipelined).", "",
+           "| configuration | L1TEX throughput (ncu) | one stage | pipelined |", "|---|---:|---:|---:|"]
+    for k, (g, b) in f1["pairs"].items():
+        out.append(f"| {k} | {g:.2f} | {f0['pairs'][k][1]:.2f} | {b:.2f} |")
+    return "\n".join(out)
+
 
 
 def ncu_phase_us(csv_path) -> dict:
@@ -1415,7 +1452,8 @@ def batch_phase_markdown(rows: list[dict]) -> str:
 
 
 def report_markdown(measured: dict, ncu: dict, simulated: dict, n_sm=COMPARED_SMS, before: dict | None = None,
-                    previous: dict | None = None, queued: dict | None = None, ports: dict | None = None) -> str:
+                    previous: dict | None = None, queued: dict | None = None, ports: dict | None = None,
+                    one_stage: dict | None = None) -> str:
     """The generated block of docs/hardware_correlation.md: targets, rankings, the side-by-side
     table and the whole card against 8 SMs, all from the committed JSON; with `before` (the records
     from before the port's step order and the measured costs were adopted), the change per group;
@@ -1486,9 +1524,11 @@ def report_markdown(measured: dict, ncu: dict, simulated: dict, n_sm=COMPARED_SM
                 f"`{'timing_simulated_ports.json' if ports is not None else 'timing_simulated.json'}`):", "",
                 adoption_markdown(adoption_rows(measured, ncu, after, previous, n_sm))]
     if ports is not None:
-        out += ["", "Before and after the L1 data stage (`timing_simulated_ports.json` against `timing_simulated.json`; "
+        out += ["", "Before and after the L1 data stage (`timing_simulated_ports.json` against "
+                f"`{'timing_simulated_one_stage.json' if one_stage is not None else 'timing_simulated.json'}`; "
                 "the speed by CUDA events, as measured, and over ncu's kernel duration):", "",
-                adoption_markdown(adoption_rows(measured, ncu, simulated, ports, n_sm, queued))]
+                adoption_markdown(adoption_rows(measured, ncu, one_stage if one_stage is not None else simulated,
+                                                ports, n_sm, queued))]
     if any(r["kernel"] in BATCH for r in cmp["rows"]) and not all(r["kernel"] in BATCH for r in cmp["rows"]):
         # the depth-first kernels alone (batch rows may come from an older simulation: each record says)
         d = compare(measured, ncu, {k: v for k, v in simulated.items() if k.split("@")[0].split("/")[2] not in BATCH},
@@ -1626,11 +1666,16 @@ def main(argv=None) -> int:
         block = report_markdown(load("timing_measured.json"), load("timing_ncu.json"), load("timing_simulated.json"),
                                 before=load("timing_simulated_study_step.json"),
                                 previous=load("timing_simulated_port_test.json"),
-                                queued=load("timing_queued_h200.json"), ports=load("timing_simulated_ports.json"))
+                                queued=load("timing_queued_h200.json"), ports=load("timing_simulated_ports.json"),
+                                one_stage=load("timing_simulated_one_stage.json"))
         doc = ROOT / "docs" / "hardware_correlation.md"
         write_doc_block(doc, DOC_BEGIN, DOC_END, block)
         write_doc_block(doc, PHASE_DOC_BEGIN, PHASE_DOC_END,
                         batch_phase_markdown(batch_phase_rows(res / "ncu", load("timing_simulated.json"))))
+        write_doc_block(doc, PIPE_DOC_BEGIN, PIPE_DOC_END,
+                        pipelined_markdown(load("timing_measured.json"), load("timing_ncu.json"),
+                                           load("timing_simulated_one_stage.json"), load("timing_simulated.json"),
+                                           load("timing_queued_h200.json")))
         print(f"rewrote {doc}")
     return 0
 

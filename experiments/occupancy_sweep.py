@@ -602,7 +602,8 @@ MEASURED_KNOBS = {k: getattr(_preset("H100"), k) for k in ("const_latency", "tak
 L2_BEFORE = {"l2_hit_latency": 378, "dram_latency": 376}
 # the L1 data stage (measured 2026-12-24, l1_data_measured_h200.json) came after every record of this
 # module: they ran without it
-DATA_STAGE_OFF = {"l1_load_cycles_per_word": 0.0, "l1_vector_load_latency": 0.0, "l1_load_group_latency": 0.0}
+DATA_STAGE_OFF = {"l1_load_cycles_per_word": 0.0, "l1_vector_load_latency": 0.0, "l1_load_group_latency": 0.0,
+                  "l1_data_stage_pipelined": False}
 BEFORE_KNOBS = {k: 0 for k in MEASURED_KNOBS} | L2_BEFORE | DATA_STAGE_OFF
 
 

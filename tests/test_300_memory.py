@@ -365,7 +365,8 @@ def _data_stage_kernel(words):
 def test_316_exact_l1_data_stage_timing():
     from simt_sim.config import H100
 
-    def run(words, mask, threads, cfg=H100.with_(n_sm=1)):
+    # the data stage as one resource with the tag stage (the pipelined stage, the Hopper presets' own: test_317)
+    def run(words, mask, threads, cfg=H100.with_(n_sm=1, l1_data_stage_pipelined=False)):
         dev = Device(cfg)
         src = dev.upload(np.zeros(64, np.uint32))
         out = dev.malloc(8 * threads)
@@ -396,11 +397,11 @@ def test_316_exact_l1_data_stage_timing():
     assert run(4, 0x00000001, 64)[1] == [42, 46]
     # without the data stage a 16-B load times as a 4-B one, the tag stage's one line: 38, 39
     assert run(4, 0xFFFFFFFF, 64, H100.with_(n_sm=1, l1_load_cycles_per_word=0.0, l1_vector_load_latency=0.0,
-                                             l1_load_group_latency=0.0))[1] == [38, 39]
+                                             l1_load_group_latency=0.0, l1_data_stage_pipelined=False))[1] == [38, 39]
     # a 16-B store of every lane to one line holds the stage for its one tag line, not 4 words
     b = KernelBuilder("store16")
     b.st("global", b.param("dst"), b.vreg(4))
-    dev = Device(H100.with_(n_sm=1))
+    dev = Device(H100.with_(n_sm=1, l1_data_stage_pipelined=False))
     st = dev.launch(b.build(), 1, 32, {"dst": dev.malloc(16)})
     assert st.memory["l1_stage_busy_cycles"] == 1.0 and st.memory["l1_tag_lookups"] == 1
     for knob in ("l1_load_cycles_per_word", "l1_vector_load_latency", "l1_load_group_latency",

@@ -177,7 +177,8 @@ def test_326_divergent_load_latency_in_the_h100_model():
     assert 1020 <= cycles(32, 32) <= 1026
     # without the tag stage (Fermi/Kepler presets have none) the schedulers' LSUs bound it: 8 warps
     # per scheduler x 32 sectors = 256 cycles per round
-    no_stage = {"l1_load_cycles_per_word": 0.0, "l1_vector_load_latency": 0.0, "l1_load_group_latency": 0.0}
+    no_stage = {"l1_load_cycles_per_word": 0.0, "l1_vector_load_latency": 0.0, "l1_load_group_latency": 0.0,
+                "l1_data_stage_pipelined": False}
     assert 256 <= cycles(32, 32, l1_tag_cycles_per_line=0.0, **no_stage) <= 264
     # 32 warps of 1-line requests: neither issue (8 warps x (2 + 2 / 16) instructions = 17 cycles per
     # round) nor the tag stage (32 lines: 32 cycles) reaches the one warp's 40-cycle chain, so about

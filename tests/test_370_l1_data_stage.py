@@ -116,3 +116,41 @@ def test_375_the_two_l1_stage_models_part_on_the_mixed_chase():
     for mode, cycles in (("a", 4.0), ("b", 4.0)):  # 4 lines; 4 words
         assert per_warp[False, mode] == pytest.approx(cycles, abs=0.05) and \
             per_warp[True, mode] == pytest.approx(cycles, abs=0.05)
+
+
+def test_376_the_pipelined_data_stage_on_the_whole_card():
+    """The data stage pipelined beside the tag stage (the H100 preset since 2026-12-24 11:00,
+    timing_simulated.json) against the one-stage records (timing_simulated_one_stage.json): every record
+    validated and pipelined, the docs block what the files give, and the L1's busier stage closer to
+    ncu's L1TEX throughput (median absolute difference over the profiled configurations: one stage
+    0.085, pipelined 0.030, largest 0.220 against 0.088)."""
+    import gpu_timing_correlation as G
+    from simt_sim.config import H100, H200
+
+    assert H100.l1_data_stage_pipelined and H200.l1_data_stage_pipelined
+    one, pipe = _load("timing_simulated_one_stage.json"), _load("timing_simulated.json")
+    assert set(pipe) == set(one) and len(pipe) == 84
+    assert all(r["validated"] and r["config"]["l1_data_stage_pipelined"] for r in pipe.values())
+    assert not any(r["config"].get("l1_data_stage_pipelined") for r in one.values())
+    # kernels whose warps hold fixed rays execute the same instructions under either timing model
+    fixed = [k for k in pipe if k.split("/")[2].split("@")[0] in ("while_while", "if_if", "speculative_1",
+                                                                  "speculative_2", "speculative_3")]
+    assert len(fixed) == 30 and all(pipe[k]["warp_insts"] == one[k]["warp_insts"] for k in fixed)
+    n = _load("timing_ncu.json")
+    f0, f1 = G.l1_stage_fit(n, one), G.l1_stage_fit(n, pipe)
+    assert f0["compared"] == f1["compared"] == 66
+    assert f0["median_abs_diff"] == pytest.approx(0.085, abs=0.005)
+    assert f1["median_abs_diff"] == pytest.approx(0.030, abs=0.003) and f1["max_abs_diff"] < f0["max_abs_diff"] / 2
+    # the speed: within 15% by events 58 -> 60 of 84, of the queued speed 79 -> 80 (generation 3: 25 -> 28
+    # of 28, generation 1: 26 -> 24), the same fastest kernel by the queued speed 2 -> 5 of 6
+    m, q = _load("timing_measured.json"), _load("timing_queued_h200.json")
+    rows = {r["group"]: r for r in G.adoption_rows(m, n, pipe, one, G.COMPARED_SMS, q)}
+    assert {g: (r["before"]["queued_within_15pct"], r["after"]["queued_within_15pct"]) for g, r in rows.items()} == \
+        {"all": (79, 80), "depth-first": (55, 56), "batch tracing": (24, 24), "generation 1": (26, 24),
+         "generation 2": (28, 28), "generation 3": (25, 28)}
+    assert (rows["all"]["before"]["within_15pct"], rows["all"]["after"]["within_15pct"]) == (58, 60)
+    assert (G.compare(m, n, one, G.COMPARED_SMS, q)["summary"]["same_fastest_queued"],
+            G.compare(m, n, pipe, G.COMPARED_SMS, q)["summary"]["same_fastest_queued"]) == (2, 5)
+    text = (ROOT / "docs" / "hardware_correlation.md").read_text()
+    expected = G.pipelined_markdown(_load("timing_measured.json"), n, one, pipe, _load("timing_queued_h200.json"))
+    assert G.doc_block(text, G.PIPE_DOC_BEGIN, G.PIPE_DOC_END).strip() == expected.strip()

@@ -982,9 +982,8 @@ def sim_metrics(stats_list, progs, orig_progs, n_rays_scaled) -> dict:
 
 
 def simulate_one(args) -> tuple:
-    """One configuration on the scaled preset; returns (key, record)."""
-    scene, gen, kernel, n_sm, measured_path, *rest = args
-    overrides = rest[0] if rest else {}
+    """One configuration on the scaled preset with `overrides` (preset fields); returns (key, record)."""
+    scene, gen, kernel, n_sm, measured_path, overrides = args
     from traversal_programs import batch as BT
     from traversal_programs import depth_first as DF
     from traversal_programs.study import check_hits, prepare
@@ -1377,8 +1376,8 @@ def l1_stage_fit(ncu: dict, simulated: dict, n_sm: int = 132) -> dict:
 
 def pipelined_markdown(measured: dict, ncu: dict, one_stage: dict, pipelined: dict, queued: dict | None,
                        n_sm=COMPARED_SMS) -> str:
-    """The what-if of the pipelined L1 data stage on the whole card: the speed before (one stage) and
-    after, per group of configurations, the ranking and limiter verdicts, and the L1 stage's busy share
+    """The L1 data stage pipelined beside the tag stage, on the whole card: the speed before (one stage)
+    and after, per group of configurations, the ranking and limiter verdicts, and the L1 stage's busy share
     against ncu's L1TEX throughput."""
     c0 = compare(measured, ncu, one_stage, n_sm, queued)["summary"]
     c1 = compare(measured, ncu, pipelined, n_sm, queued)["summary"]

@@ -1451,8 +1451,7 @@ def batch_phase_markdown(rows: list[dict]) -> str:
 
 
 def report_markdown(measured: dict, ncu: dict, simulated: dict, n_sm=COMPARED_SMS, before: dict | None = None,
-                    previous: dict | None = None, queued: dict | None = None, ports: dict | None = None,
-                    one_stage: dict | None = None) -> str:
+                    previous: dict | None = None, queued: dict | None = None, ports: dict | None = None) -> str:
     """The generated block of docs/hardware_correlation.md: targets, rankings, the side-by-side
     table and the whole card against 8 SMs, all from the committed JSON; with `before` (the records
     from before the port's step order and the measured costs were adopted), the change per group;
@@ -1524,10 +1523,8 @@ def report_markdown(measured: dict, ncu: dict, simulated: dict, n_sm=COMPARED_SM
                 adoption_markdown(adoption_rows(measured, ncu, after, previous, n_sm))]
     if ports is not None:
         out += ["", "Before and after the L1 data stage (`timing_simulated_ports.json` against "
-                f"`{'timing_simulated_one_stage.json' if one_stage is not None else 'timing_simulated.json'}`; "
-                "the speed by CUDA events, as measured, and over ncu's kernel duration):", "",
-                adoption_markdown(adoption_rows(measured, ncu, one_stage if one_stage is not None else simulated,
-                                                ports, n_sm, queued))]
+                "`timing_simulated.json`; the speed by CUDA events, as measured, and over ncu's kernel duration):", "",
+                adoption_markdown(adoption_rows(measured, ncu, simulated, ports, n_sm, queued))]
     if any(r["kernel"] in BATCH for r in cmp["rows"]) and not all(r["kernel"] in BATCH for r in cmp["rows"]):
         # the depth-first kernels alone (batch rows may come from an older simulation: each record says)
         d = compare(measured, ncu, {k: v for k, v in simulated.items() if k.split("@")[0].split("/")[2] not in BATCH},
@@ -1665,15 +1662,14 @@ def main(argv=None) -> int:
         block = report_markdown(load("timing_measured.json"), load("timing_ncu.json"), load("timing_simulated.json"),
                                 before=load("timing_simulated_study_step.json"),
                                 previous=load("timing_simulated_port_test.json"),
-                                queued=load("timing_queued_h200.json"), ports=load("timing_simulated_ports.json"),
-                                one_stage=load("timing_simulated_one_stage.json"))
+                                queued=load("timing_queued_h200.json"), ports=load("timing_simulated_ports.json"))
         doc = ROOT / "docs" / "hardware_correlation.md"
         write_doc_block(doc, DOC_BEGIN, DOC_END, block)
         write_doc_block(doc, PHASE_DOC_BEGIN, PHASE_DOC_END,
                         batch_phase_markdown(batch_phase_rows(res / "ncu", load("timing_simulated.json"))))
         write_doc_block(doc, PIPE_DOC_BEGIN, PIPE_DOC_END,
                         pipelined_markdown(load("timing_measured.json"), load("timing_ncu.json"),
-                                           load("timing_simulated_one_stage.json"), load("timing_simulated.json"),
+                                           load("timing_simulated.json"), load("timing_simulated_pipelined.json"),
                                            load("timing_queued_h200.json")))
         print(f"rewrote {doc}")
     return 0

@@ -201,11 +201,11 @@ __device__ void chase_mix(const unsigned* __restrict__ table, unsigned group_shi
     }
     if ((pa ^ pb) == 0xffffffffu) sink[0] = pa;
 }
-extern "C" __global__ void chase_mix8(const unsigned* t, unsigned g, int n, unsigned* c, long long* o, unsigned* s, unsigned* k) { chase_mix<8, 0>(t, g, n, c, o, s, k); }
-extern "C" __global__ void chase_mix16(const unsigned* t, unsigned g, int n, unsigned* c, long long* o, unsigned* s, unsigned* k) { chase_mix<16, 0>(t, g, n, c, o, s, k); }
-extern "C" __global__ void chase_mix_a(const unsigned* t, unsigned g, int n, unsigned* c, long long* o, unsigned* s, unsigned* k) { chase_mix<16, 1>(t, g, n, c, o, s, k); }
-extern "C" __global__ void chase_mix_b8(const unsigned* t, unsigned g, int n, unsigned* c, long long* o, unsigned* s, unsigned* k) { chase_mix<8, 2>(t, g, n, c, o, s, k); }
-extern "C" __global__ void chase_mix_b16(const unsigned* t, unsigned g, int n, unsigned* c, long long* o, unsigned* s, unsigned* k) { chase_mix<16, 2>(t, g, n, c, o, s, k); }
+extern "C" __global__ void __launch_bounds__(1024, 2) chase_mix8(const unsigned* t, unsigned g, int n, unsigned* c, long long* o, unsigned* s, unsigned* k) { chase_mix<8, 0>(t, g, n, c, o, s, k); }
+extern "C" __global__ void __launch_bounds__(1024, 2) chase_mix16(const unsigned* t, unsigned g, int n, unsigned* c, long long* o, unsigned* s, unsigned* k) { chase_mix<16, 0>(t, g, n, c, o, s, k); }
+extern "C" __global__ void __launch_bounds__(1024, 2) chase_mix_a(const unsigned* t, unsigned g, int n, unsigned* c, long long* o, unsigned* s, unsigned* k) { chase_mix<16, 1>(t, g, n, c, o, s, k); }
+extern "C" __global__ void __launch_bounds__(1024, 2) chase_mix_b8(const unsigned* t, unsigned g, int n, unsigned* c, long long* o, unsigned* s, unsigned* k) { chase_mix<8, 2>(t, g, n, c, o, s, k); }
+extern "C" __global__ void __launch_bounds__(1024, 2) chase_mix_b16(const unsigned* t, unsigned g, int n, unsigned* c, long long* o, unsigned* s, unsigned* k) { chase_mix<16, 2>(t, g, n, c, o, s, k); }
 extern "C" __global__ void chase_data4(const unsigned* t, unsigned m, int n, unsigned* c, long long* o, unsigned* s, unsigned* k) { chase_data<4>(t, m, n, c, o, s, k); }
 extern "C" __global__ void chase_data8(const unsigned* t, unsigned m, int n, unsigned* c, long long* o, unsigned* s, unsigned* k) { chase_data<8>(t, m, n, c, o, s, k); }
 extern "C" __global__ void chase_data16(const unsigned* t, unsigned m, int n, unsigned* c, long long* o, unsigned* s, unsigned* k) { chase_data<16>(t, m, n, c, o, s, k); }
@@ -361,6 +361,16 @@ def sm_shape(warps: int, n_sm: int) -> tuple[int, int]:
     return n_sm * (warps // 32), 1024
 
 
+def resident_warps(regs_per_thread: int, threads_per_block: int, regs_per_sm: int = 65536,
+                   alloc_unit: int = 256, max_warps: int = 64) -> int:
+    """Warps of whole blocks that one SM holds at once by registers (Hopper: 64 K registers, allocated
+    per warp in units of 256, at most 64 warps): the warps whose contention a per-SM span measures."""
+    per_warp = -(-regs_per_thread * 32 // alloc_unit) * alloc_unit
+    warps_per_block = -(-threads_per_block // 32)
+    blocks = min(regs_per_sm // (per_warp * warps_per_block), max_warps // warps_per_block)
+    return blocks * warps_per_block
+
+
 def sm_table_words(table: str, warps: int, lines: int) -> np.ndarray:
     """16-B entries {next, 0, 0, 0}, 8 per 128-B line; only a line's first entry is chased. Entry
     8L holds 8 next(L): "hit" next(L) = L + 5, "miss" next(L) = L + (the SM's chains), mod the lines,
@@ -471,9 +481,14 @@ def _time_per_sm_chase(fn, arg: int, warps: int, n_sm: int, t, sink, repeats: in
         cyc.append(spans.get() / SM_ITERS)
         per_sm = counters.get()[:n_sm]
     cyc = np.concatenate(cyc)
+    resident = resident_warps(fn.num_regs, threads)
+    if resident < warps:  # the SM ran its blocks one after another: the span is not `warps` warps' contention
+        print(f"WARNING: {fn.num_regs} registers per thread hold {resident} warps per SM, not {warps}: "
+              f"the record is flagged co_resident=false", flush=True)
     return {f"cycles_per_{unit}_median": float(np.median(cyc)), f"cycles_per_{unit}_min": float(cyc.min()),
             f"cycles_per_{unit}_max": float(cyc.max()),
-            "warps_on_sm_max": int(per_sm.max()), "warps_on_sm_min": int(per_sm[per_sm > 0].min())}
+            "warps_on_sm_max": int(per_sm.max()), "warps_on_sm_min": int(per_sm[per_sm > 0].min()),
+            "regs_per_thread": int(fn.num_regs), "resident_warps": resident, "co_resident": resident >= warps}
 
 
 def _write_json_atomic(res: dict, out_path: str) -> None:
@@ -836,7 +851,9 @@ def table_mix(measured_path: str, *simulated_paths: str) -> str:
                 k = mix_key(kernel, lines, w)
                 for rec in [m] + sims:
                     v = rec["results"].get(k)
-                    cells.append(f"{v['cycles_per_trip_median'] / w:.2f}" if v else "-")
+                    # a GPU record whose warps did not all fit on the SM at once is no measurement of w warps
+                    cells.append("-" if not v else f"({v['cycles_per_trip_median'] / w:.2f})"
+                                 if v.get("co_resident") is False else f"{v['cycles_per_trip_median'] / w:.2f}")
             out.append(f"| {what} | {lines if mode != 'b' else '-'} | " + " | ".join(cells) + " |")
     return "\n".join(out)
 
@@ -915,18 +932,23 @@ def table_sm(measured_path: str, simulated_path: str) -> str:
 
 DATA_DOC = ("<!-- l1-data:begin -->", "<!-- l1-data:end -->")
 SM_DOC = ("<!-- l1-occupancy:begin -->", "<!-- l1-occupancy:end -->")
+MIX_DOC = ("<!-- l1-mix:begin -->", "<!-- l1-mix:end -->")
 RESULTS = Path(__file__).resolve().parents[1] / "results" / "h100"
 DATA_FILES = (RESULTS / "l1_data_measured_h200.json", RESULTS / "l1_data_simulated_h200.json")
 SM_FILES = (RESULTS / "l1_occupancy_measured_h200.json", RESULTS / "l1_occupancy_simulated_h200.json")
+MIX_FILES = (RESULTS / "l1_mix_measured_h200.json", RESULTS / "l1_mix_simulated_h200.json",
+             RESULTS / "l1_mix_simulated_pipelined_h200.json")
 
 
 def write_docs() -> None:
-    """The data-stage and occupancy-chase tables of docs/hardware_correlation.md, from the committed JSON."""
+    """The data-stage, occupancy-chase and mixed-chase tables of docs/hardware_correlation.md, from the
+    committed JSON."""
     import gpu_timing_correlation as G
 
     doc = RESULTS.parents[1] / "docs" / "hardware_correlation.md"
     G.write_doc_block(doc, *DATA_DOC, table_data(*DATA_FILES))
     G.write_doc_block(doc, *SM_DOC, table_sm(*SM_FILES))
+    G.write_doc_block(doc, *MIX_DOC, table_mix(*MIX_FILES))
     print(f"rewrote {doc}")
 
 

@@ -385,11 +385,14 @@ H100 = GPUConfig(
     # warp: a 16-B load whose lanes lie in one quarter-warp 58.7 cycles, two 60.7, four 64.6; an 8-B load in
     # one half-warp 54.6, both 56.6; the 4-B load 46.7 (one and two LOP3s more: 4 cycles each).
     l1_load_cycles_per_word=1.0, l1_vector_load_latency=4.0, l1_load_group_latency=2.0,
-    # ... and a stage of its own beside the tag stage: with one resource held max(lines, words) per load, the
-    # model's L1 was busier than ncu's L1TEX throughput (results/h100/timing_ncu.json) by 0.085 (median,
-    # up to 0.22) over the 66 profiled full-card launches; with the two stages pipelined by 0.030 (up to
-    # 0.088), docs/hardware_correlation.md "One L1 stage or two" (the direct chase, measure-mix, not run yet)
-    l1_data_stage_pipelined=True,
+    # ... and one stage with the tag stage, not a pipeline of two: in l1_latency_bench.py measure-mix
+    # (results/h100/l1_mix_measured_h200.json) 32 warps per SM each chase a divergent 4-B chain over k lines
+    # beside a broadcast 16-B chain, and a trip costs k + 4 cycles per warp (k = 4 / 8 / 16: 8.04 / 12.04 /
+    # 20.03; 8-B: k + 2), the sum of the two requests' max(lines, words), where two pipelined stages give
+    # max(k + 1, 5) (5 / 9 / 17). The pipelined stage fitted ncu's L1TEX throughput better (0.030 against
+    # 0.085 median absolute difference, docs/hardware_correlation.md "One L1 stage or two") but is not how
+    # the L1 times these requests
+    l1_data_stage_pipelined=False,
     # L2 and DRAM latencies calibrated on the device machine by experiments/h100_microbench.py, minus the
     # chase's address imad (4 cycles). L2: a chase through 128-B lines in random order, every line walked
     # once before the timed loads, took 287.1-287.8 cycles per load for every table from 256 KB to 24 MB

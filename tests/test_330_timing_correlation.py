@@ -32,8 +32,8 @@ import preset_bandwidth as PB  # noqa: E402
 # 6 scene-generations (1 before), 54 / 66 / 59 of 66 within the K, sectors-per-request and limiter
 # targets, 58 of 66 within 15% at the GPU's instruction count, 61 of 66 against ncu's kernel duration
 # (the CUDA events add the launch overhead: 10.3 us per launch, median)
-EXPECTED = {"within_15pct": 60, "same_fastest": 3, "wee_spr_limiter": (58, 66, 58), "pearson": 0.9929,
-            "per_instruction_within_15pct": 53, "kernel_time_within_15pct": 62}
+EXPECTED = {"within_15pct": 58, "same_fastest": 2, "wee_spr_limiter": (58, 66, 58), "pearson": 0.9906,
+            "per_instruction_within_15pct": 52, "kernel_time_within_15pct": 61}
 # and since 2026-12-24 02:00 the port's triangle test and the L2 hit latency of the footprint chase (284
 # cycles, was 378): the simulator got faster nearly everywhere, 65 -> 50 within 15% (the records with 378
 # and the study's triangle test are timing_simulated_l2_378.json, test_364); since 2026-12-24 05:45 the
@@ -41,10 +41,7 @@ EXPECTED = {"within_15pct": 60, "same_fastest": 3, "wee_spr_limiter": (58, 66, 5
 # kernel 1 -> 0 of 6, limiter verdicts 59 -> 57 (the records before: timing_simulated_port_test.json);
 # since 2026-12-24 08:20 the L1 data stage: 54 -> 58 within 15%, 55 -> 61 of 66 against ncu's kernel
 # duration, the same fastest kernel 0 -> 2 of 6, limiter 57 -> 58 (the records before:
-# timing_simulated_ports.json, test_368); since 2026-12-24 11:00 the data stage pipelined beside the tag
-# stage: 58 -> 60 within 15%, 61 -> 62 of 66 against ncu's kernel duration, the same fastest kernel 2 -> 3
-# of 6 (queued 2 -> 5), Pearson r 0.9906 -> 0.9929 (the records before: timing_simulated_one_stage.json,
-# test_376)
+# timing_simulated_ports.json, test_368)
 
 
 def _load(name):
@@ -129,26 +126,26 @@ def test_334_table_and_summary_recomputed(cmp):
     row = next(r for r in cmp["rows"] if r["config"] == "sibenik/1/while_while")
     assert row["measured"]["event_minus_kernel_us_per_launch"] == pytest.approx(10.72, abs=0.05)
     assert s["median_event_overhead_us_per_launch"] == pytest.approx(10.32, abs=0.01)
-    # where the simulator is too fast: every primary-ray (generation 1) configuration (+7.4% to +33%;
-    # 10 of 28 within 15%); it is slower on 12 bounce-ray depth-first configurations, all Sibenik's:
-    # generation 3's ten and speculative 2 / 3 of generation 2 (-12.6% to 0%)
+    # where the simulator is too fast: every primary-ray (generation 1) configuration (+8.2% to +33%;
+    # 8 of 28 within 15%); it is slower on 24 bounce-ray depth-first configurations, Sibenik's
+    # generations 2 and 3 (all 20) and four of Conference's generation 3 (-15.8% to 0%)
     err = {r["config"]: r["speed_error"] for r in cmp["rows"]}
     primary = {k: e for k, e in err.items() if k.split("/")[1] == "1"}
-    assert min(primary.values()) > 0.07 and sum(e <= 0.15 for e in primary.values()) == 10
+    assert min(primary.values()) > 0.08 and sum(e <= 0.15 for e in primary.values()) == 8
     # both corrections (the GPU's instruction count, ncu's kernel duration) leave the time per SASS
-    # instruction: sibenik/1/while_while (+14.6% by events) +5.2% per instruction over the kernel time.
+    # instruction: sibenik/1/while_while (+16.4% by events) +6.9% per instruction over the kernel time.
     # Primary rays then agree within 15% in 20 of 22 profiled configurations; the memory-bound generations
     # come out slow (the GPU's extra instructions hide behind its L1 stalls, so this measure overstates
     # their work)
-    assert row["speed_error"] == pytest.approx(0.1459, abs=5e-4)
-    assert row["speed_error_per_instruction_kernel_time"] == pytest.approx(0.0520, abs=5e-4)
+    assert row["speed_error"] == pytest.approx(0.1644, abs=5e-4)
+    assert row["speed_error_per_instruction_kernel_time"] == pytest.approx(0.0690, abs=5e-4)
     both = s["per_instruction_kernel_time_by_generation"]
-    assert [(v["within_15pct"], v["configs"]) for v in both.values()] == [(20, 22), (22, 22), (21, 22)]
-    assert both[1]["median"] == pytest.approx(0.0912, abs=5e-4) and both[3]["median"] == pytest.approx(-0.1023, abs=5e-4)
+    assert [(v["within_15pct"], v["configs"]) for v in both.values()] == [(20, 22), (22, 22), (16, 22)]
+    assert both[1]["median"] == pytest.approx(0.0827, abs=5e-4) and both[3]["median"] == pytest.approx(-0.1211, abs=5e-4)
     slower = sorted(k for k, e in err.items() if e <= 0)
-    assert len(slower) == 12 and all(k.startswith(("sibenik/2/speculative_", "sibenik/3/")) for k in slower)
-    assert not any("batch" in k for k in slower)
-    assert min(err.values()) == pytest.approx(-0.1260, abs=5e-4)  # sibenik/3/speculative_3
+    assert len(slower) == 24 and all(k.startswith(("sibenik/2/", "sibenik/3/", "conference/3/")) for k in slower)
+    assert sum(k.startswith("sibenik/") for k in slower) == 20 and not any("batch" in k for k in slower)
+    assert min(err.values()) == pytest.approx(-0.1581, abs=5e-4)  # sibenik/3/if_if
 
 
 def _adoption(after: str, before: str):
@@ -203,7 +200,7 @@ def test_368_the_l1_data_stage_adopted_and_the_launch_latency_taken_out():
     batch tracing 24 of 24 both times; primary rays 19 -> 26 of 28; Sibenik's generation 3 now too slow
     in places (28 -> 25 within 15% in generation 3)."""
     m, n, q = _load("timing_measured.json"), _load("timing_ncu.json"), _load("timing_queued_h200.json")
-    rows = {r["group"]: r for r in G.adoption_rows(m, n, _load("timing_simulated_one_stage.json"),
+    rows = {r["group"]: r for r in G.adoption_rows(m, n, _load("timing_simulated.json"),
                                                    _load("timing_simulated_ports.json"), G.COMPARED_SMS, q)}
     within = {g: (r["before"]["within_15pct"], r["after"]["within_15pct"]) for g, r in rows.items()}
     assert within == {"all": (54, 58), "depth-first": (44, 45), "batch tracing": (10, 13), "generation 1": (6, 8),
@@ -215,7 +212,7 @@ def test_368_the_l1_data_stage_adopted_and_the_launch_latency_taken_out():
     assert (rows["all"]["before"]["kernel_time_within_15pct"], rows["all"]["after"]["kernel_time_within_15pct"]) == (55, 61)
     # the queued speed: the H100's measured time per ray less what queuing saved on the H200, e.g.
     # sibenik/1/while_while 1 / (1 / 5574.1 - (1 / 5665.3 - 1 / 6035.4)) = 5932 Mrays/s
-    row = next(r for r in G.compare(m, n, _load("timing_simulated_one_stage.json"), G.COMPARED_SMS, q)["rows"]
+    row = next(r for r in G.compare(m, n, _load("timing_simulated.json"), G.COMPARED_SMS, q)["rows"]
                if r["config"] == "sibenik/1/while_while")
     assert row["measured"]["mrays_per_s_queued"] == pytest.approx(5932, abs=1)
     assert row["measured"]["queued_gain"] == pytest.approx(6035.4 / 5665.3, abs=1e-4)
@@ -225,7 +222,7 @@ def test_368_the_l1_data_stage_adopted_and_the_launch_latency_taken_out():
     assert all(0.89 <= q["configs"][k]["isolated"]["mrays_per_s"] / v["mrays_per_s"] <= 1.08
                for k, v in m["configs"].items())
     # the L1 stage's busy share against ncu's L1TEX throughput, primary rays: 0.15 -> 0.28 (GPU 0.27, median)
-    now, before = _load("timing_simulated_one_stage.json"), _load("timing_simulated_ports.json")
+    now, before = _load("timing_simulated.json"), _load("timing_simulated_ports.json")
     prim = [k for k in n if not k.startswith("_") and k.split("/")[1] == "1"]
     gpu = float(np.median([n[k]["l1tex__throughput.avg.pct_of_peak_sustained_elapsed"] / 100 for k in prim]))
     assert gpu == pytest.approx(0.267, abs=0.005)
@@ -240,8 +237,7 @@ def test_336_docs_block_is_up_to_date():
     expected = G.report_markdown(_load("timing_measured.json"), _load("timing_ncu.json"),
                                  _load("timing_simulated.json"), before=_load("timing_simulated_study_step.json"),
                                  previous=_load("timing_simulated_port_test.json"),
-                                 queued=_load("timing_queued_h200.json"), ports=_load("timing_simulated_ports.json"),
-                                 one_stage=_load("timing_simulated_one_stage.json"))
+                                 queued=_load("timing_queued_h200.json"), ports=_load("timing_simulated_ports.json"))
     assert G.doc_block(text, G.DOC_BEGIN, G.DOC_END).strip() == expected.strip()
 
 
@@ -314,15 +310,10 @@ def test_363_batch_tracing_per_phase_against_ncus_kernel_durations():
     assert 0.0 <= ports["collect"][0] and ports["collect"][1] <= 0.21
     assert -0.225 <= ports["compact"][0] and ports["compact"][1] <= -0.075
     assert 0.18 <= ports["intersect"][0] and ports["intersect"][1] <= 0.50
-    one_stage = errors("timing_simulated_one_stage.json")
-    assert -0.02 <= one_stage["collect"][0] and one_stage["collect"][1] <= 0.18
-    assert -0.225 <= one_stage["compact"][0] and one_stage["compact"][1] <= -0.075
-    assert 0.21 <= one_stage["intersect"][0] and one_stage["intersect"][1] <= 0.434
-    # the data stage pipelined: collection +1% to +22% fast, compaction 8-22% slow, intersection 20-49% fast
     current = errors("timing_simulated.json")
-    assert 0.0 <= current["collect"][0] and current["collect"][1] <= 0.225
-    assert -0.225 <= current["compact"][0] and current["compact"][1] <= -0.07
-    assert 0.19 <= current["intersect"][0] and current["intersect"][1] <= 0.49
+    assert -0.02 <= current["collect"][0] and current["collect"][1] <= 0.18
+    assert -0.225 <= current["compact"][0] and current["compact"][1] <= -0.075
+    assert 0.21 <= current["intersect"][0] and current["intersect"][1] <= 0.434
 
 
 def test_364_the_l2_latency_of_the_footprint_chase_against_the_old_378():

@@ -119,16 +119,17 @@ def test_375_the_two_l1_stage_models_part_on_the_mixed_chase():
 
 
 def test_376_the_pipelined_data_stage_on_the_whole_card():
-    """The data stage pipelined beside the tag stage (the H100 preset since 2026-12-24 11:00,
-    timing_simulated.json) against the one-stage records (timing_simulated_one_stage.json): every record
-    validated and pipelined, the docs block what the files give, and the L1's busier stage closer to
-    ncu's L1TEX throughput (median absolute difference over the profiled configurations: one stage
-    0.085, pipelined 0.030, largest 0.220 against 0.088)."""
+    """The data stage pipelined beside the tag stage (the H100 preset from 2026-12-24 11:00 until the
+    mixed chase measured it, test_377: timing_simulated_pipelined.json) against the one-stage records
+    (timing_simulated.json, the presets' own): every record validated, the docs block what the files
+    give, and the L1's busier stage closer to ncu's L1TEX throughput with the pipelined stage (median
+    absolute difference over the profiled configurations: one stage 0.085, pipelined 0.030, largest
+    0.220 against 0.088), which the chase shows is not how the L1 times its requests."""
     import gpu_timing_correlation as G
     from simt_sim.config import H100, H200
 
-    assert H100.l1_data_stage_pipelined and H200.l1_data_stage_pipelined
-    one, pipe = _load("timing_simulated_one_stage.json"), _load("timing_simulated.json")
+    assert not H100.l1_data_stage_pipelined and not H200.l1_data_stage_pipelined
+    one, pipe = _load("timing_simulated.json"), _load("timing_simulated_pipelined.json")
     assert set(pipe) == set(one) and len(pipe) == 84
     assert all(r["validated"] and r["config"]["l1_data_stage_pipelined"] for r in pipe.values())
     assert not any(r["config"].get("l1_data_stage_pipelined") for r in one.values())
@@ -154,3 +155,31 @@ def test_376_the_pipelined_data_stage_on_the_whole_card():
     text = (ROOT / "docs" / "hardware_correlation.md").read_text()
     expected = G.pipelined_markdown(_load("timing_measured.json"), n, one, pipe, _load("timing_queued_h200.json"))
     assert G.doc_block(text, G.PIPE_DOC_BEGIN, G.PIPE_DOC_END).strip() == expected.strip()
+
+
+def test_377_the_mixed_chase_measures_one_stage():
+    """chase_mix on the H200 (l1_latency_bench.py measure-mix, l1_mix_measured_h200.json), 32 warps per
+    SM: chain A a divergent 4-B load over k lines, chain B a broadcast 8- or 16-B load, one of each per
+    trip. One stage holds each request max(lines, words), so a trip costs k + 4 (16 B) or k + 2 (8 B)
+    cycles per warp; two pipelined stages max(k + 1, 5) or max(k + 1, 3). The GPU: k + 4 and k + 2
+    within 1.5% for k = 2..16 (mix8 k=2: 4.05), so the Hopper presets keep one stage."""
+    from simt_sim.config import H100, H200
+
+    assert not H100.l1_data_stage_pipelined and not H200.l1_data_stage_pipelined
+    gpu, one, pipe = (json.loads(Path(f).read_text())["results"] for f in LB.MIX_FILES)
+    assert json.loads(Path(LB.MIX_FILES[2]).read_text())["overrides"] == {"l1_data_stage_pipelined": True}
+    per_warp = lambda r, kernel, k: r[LB.mix_key(kernel, k, 32)]["cycles_per_trip_median"] / 32  # noqa: E731
+    for kernel, words in (("mix16", 4), ("mix8", 2)):
+        for k in (2, 4, 8, 16):
+            g = per_warp(gpu, kernel, k)
+            assert g == pytest.approx(k + words, rel=0.015), (kernel, k)  # e.g. mix16 k=4: 8.04
+            assert per_warp(one, kernel, k) == pytest.approx(k + words, abs=0.05)
+            # (mix8 k=2 pipelined: 3 cycles of issue, 3.09: near the warps' latency bound)
+            assert per_warp(pipe, kernel, k) == pytest.approx(max(k + 1, words + 1), abs=0.1)
+            assert g - per_warp(pipe, kernel, k) > 0.9  # the pipelined model is a cycle or more fast
+    # alone each chain costs its own max(lines, words) in both the GPU and the models: A k, B 4 or 2
+    for k in (4, 8, 16):
+        assert per_warp(gpu, "a", k) == pytest.approx(k, rel=0.01)
+    assert per_warp(gpu, "b16", 1) == pytest.approx(4.0, rel=0.03) and per_warp(gpu, "b8", 1) > 2.0
+    text = (ROOT / "docs" / "hardware_correlation.md").read_text()
+    assert text.split(LB.MIX_DOC[0])[1].split(LB.MIX_DOC[1])[0].strip() == LB.table_mix(*LB.MIX_FILES).strip()

@@ -1,0 +1,126 @@
+"""What ncu's L1TEX throughput is made of, for the timed traversal kernels (issue 12).
+
+`l1tex__throughput.avg.pct_of_peak_sustained_elapsed`, which the simulator's L1 stage share is
+compared with (gpu_timing_correlation.py, `l1_tag_busy`), is the largest of several L1TEX units'
+percentages of peak (the tag stage's requests and sectors, the data pipe's wavefronts, the
+miss path...). On bounce rays the simulated stage is busier than that figure (0.61-0.86 against
+0.45-0.79), and the mixed chase (l1_latency_bench.py measure-mix) shows the L1 does charge a request
+max(lines, words) in one stage. This experiment asks ncu for the breakdown
+(`--metrics breakdown:l1tex__throughput...`) of a few kernels, so that the simulated stage can be
+compared with the unit that sets the figure, and which unit that is.
+
+    python3 experiments/l1tex_breakdown.py measure OUT.json [--cubin C]   (device machine: ncu, CuPy)
+    python3 experiments/l1tex_breakdown.py table results/h100/l1tex_breakdown_h200.json
+
+The kernels run exactly as in gpu_timing_correlation.py's ncu pass (`ncu-pass`: every depth-first
+kernel of the scene and generation, the counting variant first, the profiled ones filtered by name),
+with --clock-control none and --cache-control none as there.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+
+THROUGHPUT = "l1tex__throughput.avg.pct_of_peak_sustained_elapsed"
+CONFIGS = (("sibenik", 1), ("sibenik", 3), ("conference", 3))
+KERNELS = ("while_while", "if_if")
+
+
+def parse_raw_csv(text: str) -> dict:
+    """ncu --csv --page raw --print-units base -> {kernel name: {metric: float}} (the last launch of a
+    name wins; a metric ncu left empty or "n/a" is dropped)."""
+    rows = list(csv.reader(text.splitlines()))
+    start = next(i for i, r in enumerate(rows) if r and r[0] == "ID")
+    header = rows[start]
+    out = {}
+    for r in rows[start + 2:]:
+        if len(r) != len(header):
+            continue
+        rec = {}
+        for h, v in zip(header, r):
+            if "__" not in h:
+                continue
+            try:
+                rec[h] = float(v.replace(",", ""))
+            except ValueError:
+                pass
+        out[r[header.index("Kernel Name")]] = rec
+    return out
+
+
+def measure(out_path: str, cubin: str, data_dir: str = "/tmp/gw") -> None:
+    import gpu_timing_correlation as G
+
+    G._prepare_data(Path(data_dir))
+    version = subprocess.run(["ncu", "--version"], capture_output=True, text=True).stdout.strip().splitlines()[-1]
+    res = {"device": None, "ncu": version, "metric": THROUGHPUT, "kernels": list(KERNELS), "configs": {}}
+    regex = "regex:^(" + "|".join(KERNELS) + ")$"
+    for scene, gen in CONFIGS:
+        rep = f"/tmp/l1tex_{scene}_{gen}"
+        cmd = ["ncu", "--clock-control", "none", "--cache-control", "none", "-k", regex,
+               "--metrics", f"breakdown:{THROUGHPUT},{THROUGHPUT},gpu__time_duration.sum,sm__cycles_elapsed.avg",
+               "-f", "-o", rep, sys.executable, str(HERE / "gpu_timing_correlation.py"), "ncu-pass", data_dir, "df",
+               scene, str(gen), f"/tmp/l1tex_manifest_{scene}_{gen}.json", "--cubin", cubin]
+        p = subprocess.run(cmd, capture_output=True, text=True, timeout=240)
+        if p.returncode:
+            print(p.stdout[-3000:], p.stderr[-3000:], flush=True)
+            raise SystemExit(f"ncu failed for {scene} {gen}")
+        raw = subprocess.run(["ncu", "--import", rep + ".ncu-rep", "--csv", "--page", "raw", "--print-units", "base"],
+                             capture_output=True, text=True, check=True).stdout
+        for kernel, rec in parse_raw_csv(raw).items():
+            res["configs"][f"{scene}/{gen}/{kernel}"] = rec
+            top = sorted(((v, m) for m, v in rec.items() if m.endswith("pct_of_peak_sustained_elapsed")
+                          and m != THROUGHPUT), reverse=True)[:4]
+            print(f"{scene}/{gen}/{kernel}: L1TEX {rec.get(THROUGHPUT, float('nan')):.1f}%; "
+                  + ", ".join(f"{m} {v:.1f}" for v, m in top), flush=True)
+        tmp = out_path + ".tmp"
+        Path(tmp).write_text(json.dumps(res, indent=1))
+        os.replace(tmp, out_path)
+    import cupy as cp
+
+    res["device"] = cp.cuda.runtime.getDeviceProperties(0)["name"].decode()
+    tmp = out_path + ".tmp"
+    Path(tmp).write_text(json.dumps(res, indent=1))
+    os.replace(tmp, out_path)
+
+
+def table(path: str) -> str:
+    """Per kernel the L1TEX units' percentages of peak (the breakdown), largest first."""
+    res = json.loads(Path(path).read_text())
+    units = sorted({m for r in res["configs"].values() for m in r if m.endswith("pct_of_peak_sustained_elapsed")
+                    and m != THROUGHPUT})
+    out = ["| unit (% of peak) | " + " | ".join(res["configs"]) + " |", "|---|" + "---:|" * len(res["configs"])]
+    out.append("| **L1TEX throughput** | " + " | ".join(f"**{r[THROUGHPUT]:.1f}**" for r in res["configs"].values()) + " |")
+    key = lambda m: -max(r.get(m, 0.0) for r in res["configs"].values())  # noqa: E731
+    for m in sorted(units, key=key):
+        out.append(f"| `{m.replace('.avg.pct_of_peak_sustained_elapsed', '')}` | "
+                   + " | ".join(f"{r[m]:.1f}" if m in r else "-" for r in res["configs"].values()) + " |")
+    return "\n".join(out)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    p = sub.add_parser("measure")
+    p.add_argument("out")
+    p.add_argument("--cubin", default=str(HERE.parent / ".gw" / "gpu_kernels.cubin"))
+    p = sub.add_parser("table")
+    p.add_argument("results")
+    a = ap.parse_args(argv)
+    if a.cmd == "measure":
+        measure(a.out, a.cubin)
+    else:
+        print(table(a.results))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

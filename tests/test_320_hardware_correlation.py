@@ -277,6 +277,36 @@ def test_328_block_launch_analysis_and_simulator_side():
     assert 2.7 * (res["R24_spin20000"]["refill_gap_cycles_median"] - 52) / (129.0 * 1980) < 0.005
 
 
+def test_318_the_kernel_boundary_measured():
+    """results/h100/block_boundary_measured_h200.json (`block_launch_bench.py measure-boundary`, the
+    device machine's H200): n = 1..32 back-to-back launches of a kernel whose 64-thread blocks exit at
+    once, queued behind a spin so that the host's launch latency is hidden. The span grows by 1.48 us
+    per launch for one block, 1.81 for one block per SM (132), 2.72 for 1584 and 9.10 for 12288 (a
+    traversal launch's grid), all with a 1.36-1.51 us intercept: a kernel boundary costs the GPU about
+    1.5 us, and a launch's blocks start and exit at (9.10 - 1.48) us / 12287 blocks = 0.62 ns, 1.23
+    SM cycles, a block for the whole card (163 cycles per block and SM). The simulator models neither
+    (docs/hardware_correlation.md)."""
+    import numpy as np
+
+    m = json.loads((Path(__file__).resolve().parents[1] / "results" / "h100" / "block_boundary_measured_h200.json")
+                   .read_text())
+    assert m["device"] == "NVIDIA H200" and m["n_sm"] == 132 and m["threads"] == 64
+    per_launch = {}
+    for grid in (1, 132, 1584, 12288):
+        r = m["results"][f"grid{grid}"]
+        n = np.array([int(k) for k in r["span_us"]], float)
+        slope, intercept = np.polyfit(n, np.array(list(r["span_us"].values())), 1)  # the fit is the file's
+        assert slope == pytest.approx(r["us_per_launch"]) and intercept == pytest.approx(r["intercept_us"])
+        assert 1.3 <= intercept <= 1.55
+        per_launch[grid] = slope
+    assert [round(per_launch[g], 2) for g in (1, 132, 1584, 12288)] == [1.48, 1.81, 2.72, 9.10]
+    ns_per_block = (per_launch[12288] - per_launch[1]) / 12287 * 1e3
+    assert ns_per_block == pytest.approx(0.62, abs=0.005)
+    assert ns_per_block * m["clock_khz"] / 1e6 == pytest.approx(1.23, abs=0.01)  # SM cycles per block, whole card
+    # the same rate from the 1584-block grid: (2.72 - 1.48) us / 1583 = 0.78 ns: small grids pay more per block
+    assert (per_launch[1584] - per_launch[1]) / 1583 * 1e3 == pytest.approx(0.78, abs=0.01)
+
+
 def test_320_l2_latency_under_load():
     """results/h100/l2_under_load_h200.json (`h100_microbench.py --l2-under-load`, the device machine's
     H200): the chase in block 0 while L other blocks, one per SM, stream 16-B ld.global.cg reads of an

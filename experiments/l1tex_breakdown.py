@@ -75,7 +75,22 @@ def measure(out_path: str, cubin: str, data_dir: str = "/tmp/gw") -> None:
             raise SystemExit(f"ncu failed for {scene} {gen}")
         raw = subprocess.run(["ncu", "--import", rep + ".ncu-rep", "--csv", "--page", "raw", "--print-units", "base"],
                              capture_output=True, text=True, check=True).stdout
-        for kernel, rec in parse_raw_csv(raw).items():
+        parsed = parse_raw_csv(raw)
+        # the units' raw counts: each breakdown percentage's counter summed (a second profile; a name
+        # ncu does not count that way only loses the counts)
+        sums = sorted({m.replace(".avg.pct_of_peak_sustained_elapsed", ".sum") for r in parsed.values() for m in r
+                       if m.endswith(".avg.pct_of_peak_sustained_elapsed") and m != THROUGHPUT})
+        cmd2 = cmd[:cmd.index("--metrics") + 1] + [",".join(sums)] + cmd[cmd.index("--metrics") + 2:]
+        cmd2[cmd2.index("-o") + 1] = rep + "_sums"
+        p2 = subprocess.run(cmd2, capture_output=True, text=True, timeout=240)
+        if p2.returncode == 0:
+            raw2 = subprocess.run(["ncu", "--import", rep + "_sums.ncu-rep", "--csv", "--page", "raw", "--print-units",
+                                   "base"], capture_output=True, text=True, check=True).stdout
+            for kernel, rec in parse_raw_csv(raw2).items():
+                parsed.setdefault(kernel, {}).update({k: v for k, v in rec.items() if k.endswith(".sum")})
+        else:
+            print(f"the counts' profile failed: {p2.stdout[-800:]} {p2.stderr[-800:]}", flush=True)
+        for kernel, rec in parsed.items():
             res["configs"][f"{scene}/{gen}/{kernel}"] = rec
             top = sorted(((v, m) for m, v in rec.items() if m.endswith("pct_of_peak_sustained_elapsed")
                           and m != THROUGHPUT), reverse=True)[:4]

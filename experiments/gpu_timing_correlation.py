@@ -965,6 +965,9 @@ def sim_metrics(stats_list, progs, orig_progs, n_rays_scaled) -> dict:
         "scheduler_states": sched, "warp_states": warp,
         "achieved_occupancy": sum(s.engine.get("resident_warp_cycles", 0) for s in stats_list)
         / sum(s.cycles * cfg["n_sm"] * cfg["max_warps_per_sm"] for s in stats_list),
+        # per scheduler cycle with a resident warp, as ncu's smsp__warps_active / (16 x smsp__cycles_active)
+        "achieved_occupancy_active": sum(s.engine.get("resident_warp_cycles", 0) for s in stats_list)
+        / ((slots - sched.get("idle", 0)) * cfg["max_warps_per_sm"] / cfg["n_schedulers"]) if slots else 0.0,
         "l1_hit_rate": l1h / l1a if l1a else 0.0, "l2_hit_rate": mem("l2_hits") / mem("l2_accesses") if mem("l2_accesses") else 0.0,
         "global_load_sectors_per_request": g_sec / g_req if g_req else 0.0,
         "local_load_sectors_per_request": l_sec / l_req if l_req else 0.0,
@@ -1125,6 +1128,16 @@ def queued_speed(m: dict, q: dict | None) -> dict:
     return {"mrays_per_s_queued": 1.0 / (1.0 / m["mrays_per_s"] - (1.0 / iso - 1.0 / que)), "queued_gain": que / iso}
 
 
+def active_occupancy(sim: dict) -> float:
+    """A simulated record's achieved occupancy as ncu defines it: resident warps per scheduler cycle that
+    has a resident warp, over the warps a scheduler holds. Records from before the field have the
+    all-cycle figure (resident warp cycles over all cycles of all SMs) and the active fraction of the
+    schedulers' cycles, whose quotient is the same number (both count every scheduler every cycle)."""
+    if "achieved_occupancy_active" in sim:
+        return sim["achieved_occupancy_active"]
+    return sim["achieved_occupancy"] / sim["active_fraction"]
+
+
 def compare(measured: dict, ncu: dict, simulated: dict, n_sm=COMPARED_SMS, queued: dict | None = None) -> dict:
     """Rows of (configuration, measured, simulated) with errors, Pearson r and per-generation
     rankings. n_sm: the simulated SM count to compare, or several in order of preference (each
@@ -1154,6 +1167,8 @@ def compare(measured: dict, ncu: dict, simulated: dict, n_sm=COMPARED_SMS, queue
                                    "stall_groups": sim["stall_groups"], "top_stalls": sim["top_stalls"],
                                    "l2_busy": sim["l2_busy"], "dram_busy": sim["dram_busy"],
                                    "l1_tag_busy": sim.get("l1_tag_busy", 0.0),
+                                   "achieved_occupancy": active_occupancy(sim),
+                                   "achieved_occupancy_elapsed": sim["achieved_occupancy"],
                                    "warp_insts": sim["warp_insts"] * sim.get("full_sms", 132) / sim["n_sm"]}})
     for r in rows:
         m, sm = r["measured"], r["simulated"]
@@ -1191,6 +1206,13 @@ def compare(measured: dict, ncu: dict, simulated: dict, n_sm=COMPARED_SMS, queue
                for r in rows if r["measured"].get("global_load_sectors_per_request") is not None]
         summary["spr_within_15pct"] = sum(abs(b / a - 1) <= 0.15 for a, b in spr if a)
         summary["spr_compared"] = len(spr)
+        occ = [(r["measured"]["achieved_occupancy"], r["simulated"]) for r in rows
+               if r["measured"].get("achieved_occupancy") is not None]
+        summary["occupancy_within_005"] = sum(abs(b["achieved_occupancy"] - a) <= 0.05 for a, b in occ)
+        summary["occupancy_elapsed_within_005"] = sum(abs(b["achieved_occupancy_elapsed"] - a) <= 0.05 for a, b in occ)
+        summary["occupancy_compared"] = len(occ)
+        if occ:
+            summary["median_occupancy_diff"] = float(np.median([b["achieved_occupancy"] - a for a, b in occ]))
         summary["ranking"] = rankings(rows, "mrays_per_s")
         lim = [r for r in rows if "limiter_measured" in r]
         summary["limiter_agree"] = sum(r["limiter_measured"] == r["limiter_simulated"] for r in lim)
@@ -1493,6 +1515,10 @@ def report_markdown(measured: dict, ncu: dict, simulated: dict, n_sm=COMPARED_SM
              if s.get("queued_compared") else []),
            f"| warp execution efficiency within 3 points | {s['wee_within_3pts']} of {s['wee_compared']} |",
            f"| global-load sectors per request within 15% | {s['spr_within_15pct']} of {s['spr_compared']} |",
+           *([f"| (achieved occupancy within 0.05, per scheduler cycle with a resident warp as ncu counts it) | "
+              f"{s['occupancy_within_005']} of {s['occupancy_compared']} (simulated minus measured "
+              f"{s['median_occupancy_diff']:+.3f}, median; over all cycles, as the engine's `achieved_occupancy`: "
+              f"{s['occupancy_elapsed_within_005']}) |"] if s.get("occupancy_compared") else []),
            f"| limiter verdict (ncu SM vs memory throughput) agrees | {s['limiter_agree']} of {s['limiter_compared']} |",
            f"| (speed against ncu's kernel duration, without the launch overhead in the event timing) within 15% | "
            f"{s['within_15pct_kernel_time']} of {s['kernel_time_compared']} (median {s['median_speed_error_kernel_time']:+.0%}; "

@@ -148,6 +148,43 @@ def test_334_table_and_summary_recomputed(cmp):
     assert min(err.values()) == pytest.approx(-0.1581, abs=5e-4)  # sibenik/3/if_if
 
 
+def test_378_achieved_occupancy_as_ncu_counts_it(cmp):
+    """ncu's achieved occupancy is smsp__warps_active / (16 x smsp__cycles_active): resident warps per
+    scheduler cycle that has one. The records' `achieved_occupancy` divides by every cycle of every SM
+    (the engine's metric), so the drain and idle SMs lower it; over the schedulers' active fraction it
+    is ncu's. Sibenik/1/while_while: 0.552 / 0.821 = 0.672 against the GPU's 0.623; Conference/1: 0.244
+    / 0.503 = 0.485 against 0.453. By that measure 63 of 66 are within 0.05 (22 over all cycles), the
+    simulated higher by 0.033 (median): the GPU's blocks wait about 440 cycles for a freed slot and
+    start about 0.6 ns apart (test_318, test_328), the simulator's the cycle after."""
+    recs = _load("timing_simulated.json")
+    r = recs["sibenik/1/while_while@132"]
+    assert G.active_occupancy(r) == pytest.approx(r["achieved_occupancy"] / r["active_fraction"])
+    assert (round(r["achieved_occupancy"], 3), round(r["active_fraction"], 3), round(G.active_occupancy(r), 3)) == \
+        (0.552, 0.821, 0.672)
+    row = next(x for x in cmp["rows"] if x["config"] == "conference/1/while_while")
+    assert round(row["simulated"]["achieved_occupancy"], 3) == 0.485 and round(row["measured"]["achieved_occupancy"], 3) == 0.453
+    s = cmp["summary"]
+    assert (s["occupancy_within_005"], s["occupancy_elapsed_within_005"], s["occupancy_compared"]) == (63, 22, 66)
+    assert s["median_occupancy_diff"] == pytest.approx(0.033, abs=5e-4)
+    # a record that carries the field takes it as it is
+    assert G.active_occupancy({"achieved_occupancy_active": 0.5, "achieved_occupancy": 0.1, "active_fraction": 0.1}) == 0.5
+    # and a new record's field is that quotient: 7 blocks of 2 warps on 2 SMs (4 blocks and 3), a loop of
+    # tid + 8 trips per lane, so the schedulers idle while others still run
+    from simt_sim.builder import KernelBuilder
+    from simt_sim.config import H100
+    from simt_sim.device import Device
+
+    b = KernelBuilder("occupancy")
+    i = b.mov(0)
+    with b.while_(lambda: b.isetp("lt", i, b.iadd(b.s2r("tid"), 8))):
+        b.iadd(i, 1, out=i)
+    prog = b.build()
+    st = Device(H100.with_(n_sm=2)).launch(prog, 7, 64, {})
+    m = G.sim_metrics([st], [prog], [prog], 1)
+    assert 0.5 < m["active_fraction"] < 1.0
+    assert m["achieved_occupancy_active"] == pytest.approx(m["achieved_occupancy"] / m["active_fraction"], rel=1e-12)
+
+
 def _adoption(after: str, before: str):
     """adoption_rows of two committed record files, by group; (before, after, configs) within 15% by
     events and (before, after) within 15% of ncu's kernel time."""

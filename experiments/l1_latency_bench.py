@@ -178,11 +178,19 @@ __device__ void chase_mix(const unsigned* __restrict__ table, unsigned group_shi
     __shared__ unsigned base;
     unsigned smid;
     asm volatile("mov.u32 %0, %%smid;" : "=r"(smid));
-    if (threadIdx.x == 0) base = atomicAdd(&counters[smid], blockDim.x >> 5);
+    const unsigned shift = group_shift & 255u, expected = group_shift >> 8;
+    if (threadIdx.x == 0) {
+        base = atomicAdd(&counters[smid], blockDim.x >> 5);
+        long long w0 = clock64(), waited = 0;
+        // measure-mix-sync: every block waits for all `expected` warps of its SM (at most 10 ms), so that
+        // the SM's blocks run their passes side by side
+        while (expected && atomicAdd(&counters[smid], 0u) < expected && (waited = clock64() - w0) < 20000000) { }
+        spans[3 * gridDim.x + blockIdx.x] = waited;
+    }
     __syncthreads();
     const unsigned slot = base + (threadIdx.x >> 5);
-    const unsigned k = 32u >> group_shift;
-    const unsigned chain_a = slot * k + ((threadIdx.x & 31) >> group_shift);
+    const unsigned k = 32u >> shift;
+    const unsigned chain_a = slot * k + ((threadIdx.x & 31) >> shift);
     unsigned pa = ((smid * 37u + chain_a * 17u) & 127u) * 8u;
     unsigned pb = ((smid * 37u + slot * 17u + 64u) & 127u) * 8u;
     for (int pass = 0; pass < 2; pass++) {  // a warm-up pass, then the timed one
@@ -196,11 +204,47 @@ __device__ void chase_mix(const unsigned* __restrict__ table, unsigned group_shi
         long long t1 = clock64();
         if (pass == 1 && threadIdx.x == 0) {
             spans[blockIdx.x] = t1 - t0;
+            spans[gridDim.x + blockIdx.x] = t0;  // the SM's clock: the blocks of an SM compare
+            spans[2 * gridDim.x + blockIdx.x] = t1;
             smids[blockIdx.x] = smid;
         }
     }
     if ((pa ^ pb) == 0xffffffffu) sink[0] = pa;
 }
+// The bank chase (measure-bank): chase_mix's chain A alone, its k lane groups each reading its own line
+// at its own offset (group g: word (g * stride) mod 32 for a 4-B load, entry (g * stride) mod 8 for a
+// 16-B one), through a table whose every word (4 B) or entry (16 B) of line L points to line next(L).
+// stride 0 is chase_mix's chain A (every group at offset 0: its words share the L1's data banks).
+template <int WIDTH>
+__device__ void chase_bank(const unsigned* __restrict__ table, unsigned arg, int iters, unsigned* counters,
+                           long long* spans, unsigned* smids, unsigned* sink)
+{
+    __shared__ unsigned base;
+    unsigned smid;
+    asm volatile("mov.u32 %0, %%smid;" : "=r"(smid));
+    const unsigned shift = arg & 255u, stride = (arg >> 8) & 255u;
+    if (threadIdx.x == 0) base = atomicAdd(&counters[smid], blockDim.x >> 5);
+    __syncthreads();
+    const unsigned slot = base + (threadIdx.x >> 5);
+    const unsigned k = 32u >> shift, g = (threadIdx.x & 31) >> shift;
+    const unsigned off = WIDTH == 4 ? (g * stride) & 31u : ((g * stride) & 7u) * 4u;  // in words
+    const unsigned* t = table + off;
+    unsigned p = ((smid * 37u + (slot * k + g) * 17u) & 127u) * 8u;
+    for (int pass = 0; pass < 2; pass++) {  // a warm-up pass, then the timed one
+        __syncthreads();
+        long long t0 = clock64();
+        for (int i = 0; i < iters; i++) p = ld_nc<WIDTH>(t, p);
+        __syncthreads();
+        long long t1 = clock64();
+        if (pass == 1 && threadIdx.x == 0) {
+            spans[blockIdx.x] = t1 - t0;
+            smids[blockIdx.x] = smid;
+        }
+    }
+    if (p == 0xffffffffu) sink[0] = p;
+}
+extern "C" __global__ void chase_bank4(const unsigned* t, unsigned g, int n, unsigned* c, long long* o, unsigned* s, unsigned* k) { chase_bank<4>(t, g, n, c, o, s, k); }
+extern "C" __global__ void chase_bank16(const unsigned* t, unsigned g, int n, unsigned* c, long long* o, unsigned* s, unsigned* k) { chase_bank<16>(t, g, n, c, o, s, k); }
 extern "C" __global__ void __launch_bounds__(1024, 2) chase_mix8(const unsigned* t, unsigned g, int n, unsigned* c, long long* o, unsigned* s, unsigned* k) { chase_mix<8, 0>(t, g, n, c, o, s, k); }
 extern "C" __global__ void __launch_bounds__(1024, 2) chase_mix16(const unsigned* t, unsigned g, int n, unsigned* c, long long* o, unsigned* s, unsigned* k) { chase_mix<16, 0>(t, g, n, c, o, s, k); }
 extern "C" __global__ void __launch_bounds__(1024, 2) chase_mix_a(const unsigned* t, unsigned g, int n, unsigned* c, long long* o, unsigned* s, unsigned* k) { chase_mix<16, 1>(t, g, n, c, o, s, k); }
@@ -362,12 +406,13 @@ def sm_shape(warps: int, n_sm: int) -> tuple[int, int]:
 
 
 def resident_warps(regs_per_thread: int, threads_per_block: int, regs_per_sm: int = 65536,
-                   alloc_unit: int = 256, max_warps: int = 64) -> int:
+                   alloc_unit: int = 256, max_warps: int = 64, max_blocks: int = 32) -> int:
     """Warps of whole blocks that one SM holds at once by registers (Hopper: 64 K registers, allocated
-    per warp in units of 256, at most 64 warps): the warps whose contention a per-SM span measures."""
+    per warp in units of 256, at most 64 warps and 32 blocks): the warps whose contention a per-SM span
+    measures."""
     per_warp = -(-regs_per_thread * 32 // alloc_unit) * alloc_unit
     warps_per_block = -(-threads_per_block // 32)
-    blocks = min(regs_per_sm // (per_warp * warps_per_block), max_warps // warps_per_block)
+    blocks = min(regs_per_sm // (per_warp * warps_per_block), max_warps // warps_per_block, max_blocks)
     return blocks * warps_per_block
 
 
@@ -464,23 +509,40 @@ def _hit_table_setup():
     return dev, n_sm, mod, res, t, sink
 
 
-def _time_per_sm_chase(fn, arg: int, warps: int, n_sm: int, t, sink, repeats: int, unit: str) -> dict:
+def _time_per_sm_chase(fn, arg: int, warps: int, n_sm: int, t, sink, repeats: int, unit: str,
+                       warps_per_block: int | None = None) -> dict:
     """`repeats` launches of a per-SM chase (fn(table, arg, iters, counters, spans, smids, sink)) with
-    `warps` warps on every SM: the median / min / max of the blocks' timed spans over SM_ITERS trips,
-    as cycles_per_<unit>_*, and the warps the SMs got."""
+    `warps` warps on every SM (in blocks of `warps_per_block`, default sm_shape's): the median / min /
+    max of the blocks' timed spans over SM_ITERS trips, as cycles_per_<unit>_*, and the warps the SMs
+    got. A kernel that also stores its timed pass's start and end (chase_mix) gets `timed_overlap`: per
+    SM the window all its blocks spent in their timed passes together over their median span (1: side
+    by side throughout), the median over SMs and launches, and its minimum."""
     import cupy as cp
 
     counters = cp.zeros(n_sm + 32, cp.uint32)
-    blocks, threads = sm_shape(warps, n_sm)
-    spans, smids = cp.zeros(blocks, cp.int64), cp.zeros(blocks, cp.uint32)
-    cyc = []
+    blocks, threads = sm_shape(warps, n_sm) if warps_per_block is None else (n_sm * warps // warps_per_block,
+                                                                            32 * warps_per_block)
+    spans, smids = cp.zeros(4 * blocks, cp.int64), cp.zeros(blocks, cp.uint32)
+    cyc, overlap, waited = [], [], []
     for _ in range(repeats):
         counters.fill(0)
+        spans.fill(0)
         fn((blocks,), (threads,), (t, np.uint32(arg), np.int32(SM_ITERS), counters, spans, smids, sink))
         cp.cuda.Device().synchronize()
-        cyc.append(spans.get() / SM_ITERS)
+        sp, sm = spans.get(), smids.get()
+        cyc.append(sp[:blocks] / SM_ITERS)
+        t0, t1 = sp[blocks:2 * blocks], sp[2 * blocks:3 * blocks]
+        waited.append(sp[3 * blocks:])
+        if t1.any():
+            for s in np.unique(sm):
+                b = sm == s
+                overlap.append(max(0, t1[b].min() - t0[b].max()) / np.median(sp[:blocks][b]))
         per_sm = counters.get()[:n_sm]
     cyc = np.concatenate(cyc)
+    extra = {}
+    if overlap:
+        extra = {"timed_overlap_median": float(np.median(overlap)), "timed_overlap_min": float(min(overlap)),
+                 "barrier_wait_cycles_max": int(np.concatenate(waited).max())}
     resident = resident_warps(fn.num_regs, threads)
     if resident < warps:  # the SM ran its blocks one after another: the span is not `warps` warps' contention
         print(f"WARNING: {fn.num_regs} registers per thread hold {resident} warps per SM, not {warps}: "
@@ -488,7 +550,8 @@ def _time_per_sm_chase(fn, arg: int, warps: int, n_sm: int, t, sink, repeats: in
     return {f"cycles_per_{unit}_median": float(np.median(cyc)), f"cycles_per_{unit}_min": float(cyc.min()),
             f"cycles_per_{unit}_max": float(cyc.max()),
             "warps_on_sm_max": int(per_sm.max()), "warps_on_sm_min": int(per_sm[per_sm > 0].min()),
-            "regs_per_thread": int(fn.num_regs), "resident_warps": resident, "co_resident": resident >= warps}
+            "regs_per_thread": int(fn.num_regs), "resident_warps": resident, "co_resident": resident >= warps,
+            "blocks": blocks, "threads_per_block": threads, **extra}
 
 
 def _write_json_atomic(res: dict, out_path: str) -> None:
@@ -540,6 +603,86 @@ def measure_mix(out_path: str, repeats: int = 3) -> None:
                 print(f"{mix_key(kernel, lines, warps):16s} {r['cycles_per_trip_median']:8.1f} cycles/trip "
                       f"({r['cycles_per_trip_median'] / warps:6.2f} per warp; sm warps "
                       f"{r['warps_on_sm_min']}-{r['warps_on_sm_max']})", flush=True)
+    _write_json_atomic(res, out_path)
+
+
+# measure-mix-sync: the same chases with every block of an SM waiting for the others, in blocks of 1, 2
+# or 32 warps (32 x 1 and 32 x 2 warps: blocks whose warps no __syncthreads keeps in step)
+MIX_SYNC_SHAPES = ((32, 1), (32, 32), (64, 2), (64, 32))  # (warps per SM, warps per block)
+MIX_SYNC_LINES = (1, 4, 16)
+
+
+def mix_sync_key(kernel: str, lines: int, warps: int, per_block: int) -> str:
+    return f"{kernel}_k{lines}_W{warps}_b{per_block}"
+
+
+def measure_mix_sync(out_path: str, repeats: int = 3) -> None:
+    """chase_mix with an SM-wide start (every block waits for all the SM's warps): whether the mixed
+    chains' sum at 32 warps, and its drop at 64 warps in two unsynchronised blocks, are the L1's or the
+    blocks' timing. Each record has the blocks' timed overlap."""
+    _, n_sm, mod, res, t, sink = _hit_table_setup()
+    for kernel, (mode, wb) in MIX_KERNELS.items():
+        fn = mod.get_function(f"chase_mix_{kernel}" if mode != "both" else f"chase_{kernel}")
+        for lines in (MIX_SYNC_LINES if mode != "b" else (1,)):
+            for warps, per_block in MIX_SYNC_SHAPES:
+                arg = ((32 // lines).bit_length() - 1) | (warps << 8)
+                r = res["results"][mix_sync_key(kernel, lines, warps, per_block)] = {
+                    "kernel": kernel, "mode": mode, "width_b": wb, "lines_a": lines if mode != "b" else 0,
+                    "warps_per_sm": warps, "warps_per_block": per_block,
+                    **_time_per_sm_chase(fn, arg, warps, n_sm, t, sink, repeats, "trip", per_block)}
+                print(f"{mix_sync_key(kernel, lines, warps, per_block):20s} {r['cycles_per_trip_median']:8.1f} "
+                      f"cycles/trip ({r['cycles_per_trip_median'] / warps:6.2f} per warp, min "
+                      f"{r['cycles_per_trip_min'] / warps:6.2f}; overlap {r['timed_overlap_median']:.2f} "
+                      f"min {r['timed_overlap_min']:.2f}; wait {r['barrier_wait_cycles_max']})", flush=True)
+    _write_json_atomic(res, out_path)
+
+
+# the bank chase (measure-bank): k divergent lines per request, their lane groups at one offset or spread
+# {width: ((lines, (strides...)), ...)}: 4-B groups at word g * stride, 16-B ones at entry g * stride; with
+# k lines and stride s the busiest data bank holds k / (32 / s) (4 B) or k / (8 / s) (16 B) of their words
+BANK_CASES = {4: ((1, (0,)), (2, (0, 16)), (4, (0, 8)), (8, (0, 16, 8, 4)), (16, (0, 16, 8, 4, 2)),
+                  (32, (0, 16, 8, 4, 2, 1))),
+              16: ((2, (0, 4)), (4, (0, 2)), (8, (0, 4, 2, 1)), (16, (0, 4, 2, 1)), (32, (0, 4, 2, 1)))}
+BANK_WARPS = (1, 32, 64)
+
+
+def bank_key(width: int, lines: int, stride: int, warps: int) -> str:
+    return f"w{width}_k{lines}_s{stride}_W{warps}"
+
+
+def bank_table(width: int) -> np.ndarray:
+    """The "hit" table's 512 lines with every word (4 B) or every entry's first word (16 B) of line L
+    holding 8 next(L), next(L) = L + 5: a chain may read its line anywhere."""
+    n = TABLE_BYTES // LINE_BYTES
+    nxt = (((np.arange(n) + STEP_LINES) % n) * 8).astype(np.uint32)
+    if width == 4:
+        return np.repeat(nxt, LINE_BYTES // 4)
+    t = np.zeros((n * 8, 4), np.uint32)
+    t[:, 0] = np.repeat(nxt, 8)
+    return t.ravel()
+
+
+def measure_bank(out_path: str, repeats: int = 3) -> None:
+    """Cycles per dependent divergent load whose k lines are read at one offset (stride 0: the same
+    data banks) or at spread offsets (different banks): whether the L1 spends a cycle per distinct line
+    or per conflicting bank access."""
+    import cupy as cp
+
+    _, n_sm, mod, res, _, sink = _hit_table_setup()
+    res["table"] = "bank"
+    for width, cases in BANK_CASES.items():
+        t = cp.asarray(bank_table(width))
+        mod.get_function("stream_read16")((n_sm * 8,), (256,), (t, np.uint64(t.nbytes // 16), sink))
+        fn = mod.get_function(f"chase_bank{width}")
+        for lines, strides in cases:
+            for stride in strides:
+                for warps in BANK_WARPS:
+                    arg = ((32 // lines).bit_length() - 1) | (stride << 8)
+                    r = res["results"][bank_key(width, lines, stride, warps)] = {
+                        "width": width, "lines": lines, "stride": stride, "warps_per_sm": warps,
+                        **_time_per_sm_chase(fn, arg, warps, n_sm, t, sink, repeats, "load")}
+                    print(f"{bank_key(width, lines, stride, warps):16s} {r['cycles_per_load_median']:8.1f} "
+                          f"cycles/load ({r['cycles_per_load_median'] / warps:6.2f} per warp)", flush=True)
     _write_json_atomic(res, out_path)
 
 
@@ -723,10 +866,11 @@ def simulate_data_one(preset_name: str, width: int, mask: int, warps: int, iters
             "cycles_per_load_max": float(cyc.max())}
 
 
-def _run_hit_chase(preset_name: str, prog, warps: int, n_sm: int, args: dict, iters: int, overrides: dict):
+def _run_hit_chase(preset_name: str, prog, warps: int, n_sm: int, args: dict, iters: int, overrides: dict,
+                   words: np.ndarray | None = None):
     """prog with `warps` warps on each of n_sm SMs of the preset, each with its share of L2 and DRAM
-    bandwidth, the "hit" table L2-resident, the register file sized for the GPU's two 1024-thread
-    blocks per SM at 64 warps: (the blocks' timed cycles per trip, the launch's stats)."""
+    bandwidth, the "hit" table (or `words`) L2-resident, the register file sized for the GPU's two
+    1024-thread blocks per SM at 64 warps: (the blocks' timed cycles per trip, the launch's stats)."""
     import gpu_timing_correlation as G
     from simt_sim.device import Device
 
@@ -735,7 +879,8 @@ def _run_hit_chase(preset_name: str, prog, warps: int, n_sm: int, args: dict, it
                     dram_bytes_per_cycle=cfg.dram_bytes_per_cycle * n_sm,
                     registers_per_sm=max(cfg.registers_per_sm, _regs_for_64_warps(cfg, prog)))
     dev = Device(cfg)
-    words = sm_table_words("hit", 1, 1)
+    if words is None:
+        words = sm_table_words("hit", 1, 1)
     t = dev.upload(words)
     G._warm_l2(dev, t, words.nbytes)
     blocks, threads = sm_shape(warps, n_sm)
@@ -762,6 +907,19 @@ def chase_mix_program(mode: str, width_b: int, iters: int = SM_ITERS):
     pa = b.shl(b.and_(b.iadd(b.imul(smid, 37), b.imul(chain_a, 17)), 127), 3)
     pb = b.shl(b.and_(b.iadd(b.iadd(b.imul(smid, 37), b.imul(warp, 17)), 64), 127), 3)
     table = b.param("table")
+
+    def trip():
+        if mode != "b":
+            _ld_nc(b, pa, table, 4)
+        if mode != "a":
+            _ld_nc(b, pb, table, width_b)
+    _timed_block_passes(b, tid, iters, trip)
+    return b.build()
+
+
+def _timed_block_passes(b, tid, iters: int, trip) -> None:
+    """chase_mix's and chase_bank's two passes (a warm-up, then the timed one, each after a barrier),
+    their loops unrolled UNROLL times (trip() per trip), and thread 0's store of its block's timed span."""
     t0 = None
     for phase in range(2):
         b.barrier()
@@ -770,16 +928,12 @@ def chase_mix_program(mode: str, width_b: int, iters: int = SM_ITERS):
         i = b.mov(0)
         with b.while_(lambda: b.isetp("lt", i, iters)):
             for _ in range(UNROLL):
-                if mode != "b":
-                    _ld_nc(b, pa, table, 4)
-                if mode != "a":
-                    _ld_nc(b, pb, table, width_b)
+                trip()
             b.iadd(i, UNROLL, out=i)
     b.barrier()
     t1 = b.s2r("clock")
     with b.if_(b.isetp("eq", tid, 0)):
         b.st("global", b.imad(b.s2r("ctaid"), 4, b.param("spans")), b.isub(t1, t0))
-    return b.build()
 
 
 def simulate_mix_one(preset_name: str, mode: str, width_b: int, lines: int, warps: int, iters: int = SM_ITERS,
@@ -797,6 +951,51 @@ def simulate_mix(measured_path: str, out_path: str, preset_name: str | None = No
     _simulate_each(measured_path, out_path, preset_name, lambda name, m, iters: simulate_mix_one(
         name, m["mode"], m["width_b"], max(m["lines_a"], 1), m["warps_per_sm"], iters, **overrides),
         field="cycles_per_trip_median", overrides=overrides)
+
+
+def chase_bank_program(width: int, iters: int = SM_ITERS):
+    """chase_bank<width> in the simulator's ISA: warp slot w (global warp number, as chase_mix_program)
+    on SM s; lane group g = lane >> group_shift chases line (37 s + 17 (w k + g)) mod 128 of bank_table,
+    reading it at word (g stride) mod 32 (4 B) or entry (g stride) mod 8 (16 B): the chain's entry p
+    (16-B units) is loaded from table + 16 p + the group's offset; the two passes' loops unrolled 16
+    times, each trip one load. The CUDA kernel's arg = shift | stride << 8 comes here as two params."""
+    from simt_sim.builder import KernelBuilder
+
+    if width not in (4, 16):
+        raise ValueError(f"width must be 4 or 16, got {width}")
+    if iters % UNROLL:
+        raise ValueError(f"iters must be a multiple of {UNROLL}, got {iters}")
+    b = KernelBuilder(f"chase_bank{width}")
+    b.declare_params("table", "group_shift", "stride", "spans")
+    smid, tid = b.s2r("smid"), b.s2r("tid")
+    warp = b.iadd(b.imul(b.s2r("ctaid"), b.shr(b.s2r("ntid"), 5)), b.shr(tid, 5))
+    shift = b.param("group_shift")
+    g = b.shr(b.and_(tid, 31), shift)
+    chain = b.iadd(b.imul(warp, b.shr(b.mov(32), shift)), g)
+    p = b.shl(b.and_(b.iadd(b.imul(smid, 37), b.imul(chain, 17)), 127), 3)
+    gs = b.imul(g, b.param("stride"))
+    off_words = b.and_(gs, 31) if width == 4 else b.shl(b.and_(gs, 7), 2)
+    table = b.imad(off_words, 4, b.param("table"))  # the CUDA kernel's t = table + off (bytes here)
+    _timed_block_passes(b, tid, iters, lambda: _ld_nc(b, p, table, width))
+    return b.build()
+
+
+def simulate_bank_one(preset_name: str, width: int, lines: int, stride: int, warps: int, iters: int = SM_ITERS,
+                      n_sm: int = 2, **overrides) -> dict:
+    """chase_bank on n_sm SMs of the preset with their share of L2 and DRAM bandwidth (as simulate_mix_one),
+    bank_table L2-resident: median cycles per dependent load (one per loop trip) over the blocks."""
+    cyc, _ = _run_hit_chase(preset_name, chase_bank_program(width, iters), warps, n_sm,
+                            {"group_shift": (32 // lines).bit_length() - 1, "stride": stride}, iters, overrides,
+                            words=bank_table(width))
+    return {"cycles_per_load_median": float(np.median(cyc)), "cycles_per_load_min": float(cyc.min()),
+            "cycles_per_load_max": float(cyc.max())}
+
+
+def simulate_bank(measured_path: str, out_path: str, preset_name: str | None = None, **overrides) -> None:
+    """Every measured chase_bank configuration (resumes from out_path; overrides: preset fields, recorded)."""
+    _simulate_each(measured_path, out_path, preset_name, lambda name, m, iters: simulate_bank_one(
+        name, m["width"], m["lines"], m["stride"], m["warps_per_sm"], iters, **overrides),
+        field="cycles_per_load_median", overrides=overrides)
 
 
 def simulate_data(measured_path: str, out_path: str, preset_name: str | None = None) -> None:
@@ -851,10 +1050,46 @@ def table_mix(measured_path: str, *simulated_paths: str) -> str:
                 k = mix_key(kernel, lines, w)
                 for rec in [m] + sims:
                     v = rec["results"].get(k)
-                    # a GPU record whose warps did not all fit on the SM at once is no measurement of w warps
-                    cells.append("-" if not v else f"({v['cycles_per_trip_median'] / w:.2f})"
-                                 if v.get("co_resident") is False else f"{v['cycles_per_trip_median'] / w:.2f}")
+                    # a GPU record whose blocks ran their timed passes one after another is no
+                    # measurement of w warps side by side
+                    apart = v is not None and (v.get("co_resident") is False or v.get("timed_overlap_median", 1.0) < 0.5)
+                    cells.append("-" if not v else f"({v['cycles_per_trip_median'] / w:.2f})" if apart
+                                 else f"{v['cycles_per_trip_median'] / w:.2f}")
             out.append(f"| {what} | {lines if mode != 'b' else '-'} | " + " | ".join(cells) + " |")
+    return "\n".join(out)
+
+
+def bank_words(width: int, lines: int, stride: int) -> int:
+    """Words of a chase_bank request in its busiest data bank: every line's at stride 0, else the k
+    lines spread over 32 / stride word (4 B) or 8 / stride entry (16 B) offsets."""
+    if stride == 0:
+        return lines
+    return max(1, lines * stride // (32 if width == 4 else 8))
+
+
+def table_bank(measured_path: str, *simulated_paths: str) -> str:
+    """GPU against simulated cycles per load of chase_bank, per warp, per width, lines and stride (with
+    the busiest bank's words d): one simulated column per file ("banks" with l1_bank_conflicts, else
+    "lines"). The 1-warp runs miss in L1 on the GPU and are left out."""
+    m = json.loads(Path(measured_path).read_text())
+    sims = [json.loads(Path(f).read_text()) for f in simulated_paths]
+    labels = ["banks" if x.get("overrides", {}).get("l1_bank_conflicts") else "lines" for x in sims]
+    warps = [w for w in BANK_WARPS if w > 1]
+    out = ["| load | lines | stride | d | " + " | ".join(f"{w} warps/SM GPU | " + " | ".join(labels)
+                                                       for w in warps) + " |",
+           "|---:|---:|---:|---:|" + ("---:|" * (1 + len(sims))) * len(warps)]
+    for width, cases in BANK_CASES.items():
+        for lines, strides in cases:
+            for stride in strides:
+                cells = []
+                for w in warps:
+                    k = bank_key(width, lines, stride, w)
+                    for rec in [m] + sims:
+                        v = rec["results"].get(k)
+                        cells.append("-" if not v else f"({v['cycles_per_load_median'] / w:.2f})"
+                                     if v.get("co_resident") is False else f"{v['cycles_per_load_median'] / w:.2f}")
+                out.append(f"| {width} B | {lines} | {stride} | {bank_words(width, lines, stride)} | "
+                           + " | ".join(cells) + " |")
     return "\n".join(out)
 
 
@@ -933,11 +1168,14 @@ def table_sm(measured_path: str, simulated_path: str) -> str:
 DATA_DOC = ("<!-- l1-data:begin -->", "<!-- l1-data:end -->")
 SM_DOC = ("<!-- l1-occupancy:begin -->", "<!-- l1-occupancy:end -->")
 MIX_DOC = ("<!-- l1-mix:begin -->", "<!-- l1-mix:end -->")
+BANK_DOC = ("<!-- l1-bank:begin -->", "<!-- l1-bank:end -->")
 RESULTS = Path(__file__).resolve().parents[1] / "results" / "h100"
 DATA_FILES = (RESULTS / "l1_data_measured_h200.json", RESULTS / "l1_data_simulated_h200.json")
 SM_FILES = (RESULTS / "l1_occupancy_measured_h200.json", RESULTS / "l1_occupancy_simulated_h200.json")
 MIX_FILES = (RESULTS / "l1_mix_measured_h200.json", RESULTS / "l1_mix_simulated_h200.json",
              RESULTS / "l1_mix_simulated_pipelined_h200.json")
+BANK_FILES = (RESULTS / "l1_bank_measured_h200.json", RESULTS / "l1_bank_simulated_h200.json",
+              RESULTS / "l1_bank_simulated_banks_h200.json")
 
 
 def write_docs() -> None:
@@ -949,6 +1187,7 @@ def write_docs() -> None:
     G.write_doc_block(doc, *DATA_DOC, table_data(*DATA_FILES))
     G.write_doc_block(doc, *SM_DOC, table_sm(*SM_FILES))
     G.write_doc_block(doc, *MIX_DOC, table_mix(*MIX_FILES))
+    G.write_doc_block(doc, *BANK_DOC, table_bank(*BANK_FILES))
     print(f"rewrote {doc}")
 
 
@@ -980,6 +1219,10 @@ def main(argv=None) -> int:
     p.add_argument("out")
     p = sub.add_parser("measure-data")
     p.add_argument("out")
+    p = sub.add_parser("measure-bank")
+    p.add_argument("out")
+    p = sub.add_parser("measure-mix-sync")
+    p.add_argument("out")
     p = sub.add_parser("measure-mix")
     p.add_argument("out")
     for name in ("simulate-sm", "table-sm", "simulate-data", "table-data", "simulate-mix"):
@@ -991,6 +1234,14 @@ def main(argv=None) -> int:
     sub.choices["simulate-mix"].add_argument("--pipelined", action="store_true",
                                              help="with l1_data_stage_pipelined (recorded in the file)")
     p = sub.add_parser("table-mix")
+    p.add_argument("measured")
+    p.add_argument("simulated", nargs="+")
+    p = sub.add_parser("simulate-bank")
+    p.add_argument("measured")
+    p.add_argument("out")
+    p.add_argument("--preset")
+    p.add_argument("--banks", action="store_true", help="with l1_bank_conflicts (recorded in the file)")
+    p = sub.add_parser("table-bank")
     p.add_argument("measured")
     p.add_argument("simulated", nargs="+")
     p = sub.add_parser("simulate")
@@ -1008,6 +1259,10 @@ def main(argv=None) -> int:
         measure_sm(a.out)
     elif a.cmd == "measure-data":
         measure_data(a.out)
+    elif a.cmd == "measure-bank":
+        measure_bank(a.out)
+    elif a.cmd == "measure-mix-sync":
+        measure_mix_sync(a.out)
     elif a.cmd == "measure-mix":
         measure_mix(a.out)
     elif a.cmd == "simulate-sm":
@@ -1022,6 +1277,10 @@ def main(argv=None) -> int:
         simulate_mix(a.measured, a.out, a.preset, **({"l1_data_stage_pipelined": True} if a.pipelined else {}))
     elif a.cmd == "table-mix":
         print(table_mix(a.measured, *a.simulated))
+    elif a.cmd == "simulate-bank":
+        simulate_bank(a.measured, a.out, a.preset, **({"l1_bank_conflicts": True} if a.banks else {}))
+    elif a.cmd == "table-bank":
+        print(table_bank(a.measured, *a.simulated))
     elif a.cmd == "simulate":
         simulate(a.measured, a.out, a.preset)
     elif a.cmd == "docs":

@@ -11,6 +11,13 @@ compared with the unit that sets the figure, and which unit that is.
 
     python3 experiments/l1tex_breakdown.py measure OUT.json [--cubin C]   (device machine: ncu, CuPy)
     python3 experiments/l1tex_breakdown.py table results/h100/l1tex_breakdown_h200.json
+    python3 experiments/l1tex_breakdown.py simulate results/h100/l1_wavefronts_simulated.json  (CPU)
+
+`simulate` runs depth-first kernels on 8 SMs of the H100 preset with their share of the rays (as the
+full-occupancy comparison's 8-SM records) and records the engine's `l1_data_wavefronts` (the L1
+data banks' wavefronts) and `l1_tag_lookups` (the distinct lines the presets' stage charges), scaled
+to the whole card, beside ncu's wavefronts (timing_ncu.json: L1TEX throughput x elapsed cycles x SMs,
+the throughput being the data pipe's wavefronts, as `measure` shows).
 
 The kernels run exactly as in gpu_timing_correlation.py's ncu pass (`ncu-pass`: every depth-first
 kernel of the scene and generation, the counting variant first, the profiled ones filtered by name),
@@ -28,6 +35,7 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
+sys.path.insert(0, str(HERE.parent))
 
 THROUGHPUT = "l1tex__throughput.avg.pct_of_peak_sustained_elapsed"
 CONFIGS = (("sibenik", 1), ("sibenik", 3), ("conference", 3))
@@ -107,6 +115,58 @@ def measure(out_path: str, cubin: str, data_dir: str = "/tmp/gw") -> None:
     os.replace(tmp, out_path)
 
 
+SIM_CONFIGS = (("sibenik", 1, "while_while"), ("sibenik", 2, "while_while"), ("sibenik", 3, "while_while"),
+               ("conference", 3, "while_while"))
+SIM_SMS = 8
+
+
+def simulate_wavefronts(scene: str, gen: int, kernel: str, n_sm: int = SIM_SMS) -> dict:
+    """One depth-first configuration on n_sm SMs (its share of the rays), hits checked: the engine's
+    L1 counts scaled to the card's 132 SMs."""
+    from types import SimpleNamespace
+
+    import gpu_timing_correlation as G
+    from traversal_programs import depth_first as DF
+    from traversal_programs.study import check_hits, prepare
+
+    meas = json.loads((HERE.parent / "results" / "h100" / "timing_measured.json").read_text())
+    work = prepare(scene, G.WIDTH, G.HEIGHT, 1, 1)
+    rays = work.rays(0, gen)
+    idx = G.ray_subset(rays.n_rays, n_sm, meas["sm_count"])
+    orig = DF.build_kernel(kernel, two_operand_minmax=G.TWO_OPERAND_MINMAX, port_schedule=G.PORT_SCHEDULE,
+                           port_triangle_test=G.PORT_TRIANGLE_TEST, port_ray_setup=G.PORT_RAY_SETUP,
+                           port_tris_reload=G.PORT_TRIS_RELOAD)
+    prog = G._relabel_memory(orig)
+    cfg = G.scaled_preset("H100", n_sm, meas["blocks_per_sm"][kernel], orig.n_regs)
+    dev = G.warm_device(cfg)
+    run = DF.trace(dev, kernel, work.bvh, rays.rays[idx], scene_addrs=DF.upload_scene(dev, work.bvh), program=prog)
+    ref = rays.reference
+    check_hits(run, SimpleNamespace(reference=SimpleNamespace(tri=ref.tri[idx], t=ref.t[idx])), f"{scene}/{gen}/{kernel}")
+    scale = meas["sm_count"] / n_sm
+    m = run.stats.memory
+    return {"n_sm": n_sm, "rays": int(len(idx)), "validated": True, "cycles": int(run.stats.cycles),
+            "l1_data_wavefronts": int(m["l1_data_wavefronts"]), "l1_tag_lookups": int(m["l1_tag_lookups"]),
+            "l1_stage_busy_cycles": float(m["l1_stage_busy_cycles"]),
+            "wavefronts_card": m["l1_data_wavefronts"] * scale, "lines_card": m["l1_tag_lookups"] * scale,
+            "stage_busy_card": m["l1_stage_busy_cycles"] * scale}
+
+
+def ncu_wavefronts(ncu_rec: dict, n_sm: int = 132) -> float:
+    """ncu's data-pipe wavefronts of a launch from its L1TEX throughput (% of one wavefront per SM cycle)."""
+    return ncu_rec[THROUGHPUT] / 100 * ncu_rec["sm__cycles_elapsed.avg"] * n_sm
+
+
+def simulate(out_path: str) -> None:
+    res = {"preset": "H100", "configs": {}}
+    for scene, gen, kernel in SIM_CONFIGS:
+        k = f"{scene}/{gen}/{kernel}"
+        r = res["configs"][k] = simulate_wavefronts(scene, gen, kernel)
+        print(f"{k}: {r['wavefronts_card'] / 1e6:.1f} M wavefronts, {r['lines_card'] / 1e6:.1f} M lines", flush=True)
+    tmp = out_path + ".tmp"
+    Path(tmp).write_text(json.dumps(res, indent=1))
+    os.replace(tmp, out_path)
+
+
 def table(path: str) -> str:
     """Per kernel the L1TEX units' percentages of peak (the breakdown), largest first."""
     res = json.loads(Path(path).read_text())
@@ -129,9 +189,13 @@ def main(argv=None) -> int:
     p.add_argument("--cubin", default=str(HERE.parent / ".gw" / "gpu_kernels.cubin"))
     p = sub.add_parser("table")
     p.add_argument("results")
+    p = sub.add_parser("simulate")
+    p.add_argument("out")
     a = ap.parse_args(argv)
     if a.cmd == "measure":
         measure(a.out, a.cubin)
+    elif a.cmd == "simulate":
+        simulate(a.out)
     else:
         print(table(a.results))
     return 0

@@ -68,7 +68,9 @@ FIELD_RULES = {
     "l1_tag_line_bytes": ("int", POSITIVE), "l1_tag_cycles_per_line": ("number", 0),
     "l1_tag_line_spacing": ("number", 0), "l1_load_cycles_per_word": ("number", 0),
     "l1_vector_load_latency": ("number", 0), "l1_load_group_latency": ("number", 0),
-    "l1_data_stage_pipelined": ("bool", None),
+    "l1_data_stage_pipelined": ("bool", None), "l1_bank_conflicts": ("bool", None),
+    "l1_tag_small_lines_per_cycle": ("number", POSITIVE), "l1_tag_lines_per_cycle": ("number", POSITIVE),
+    "l1_tag_request_cycles": ("number", 0),
     "sector_bytes": ("int", POSITIVE),
     "l2_bytes": ("int", POSITIVE), "l2_line": ("int", POSITIVE), "l2_ways": ("int", POSITIVE),
     "l2_banks": ("int", POSITIVE), "l2_hit_latency": ("int", 1), "l2_bank_bytes_per_cycle": ("number", POSITIVE),
@@ -182,6 +184,18 @@ class GPUConfig:
     # request's tag lookups overlap another's data, and a load whose data wait behind earlier requests'
     # data arrives that much later.
     l1_data_stage_pipelined: bool = False
+    # False: a request holds the tag stage `l1_tag_cycles_per_line` per distinct line, and its lines reach
+    # the cache `l1_tag_line_spacing` apart. True (one stage only): the stage's cost is set by the L1's 32
+    # data banks, so that lines whose words lie in different banks share a cycle: a request holds it
+    # max(T(lines), bank wavefronts x l1_tag_cycles_per_line, words per lane x l1_load_cycles_per_word),
+    # a bank wavefront being one of the distinct 32-bit words that share its busiest bank, and T(k) =
+    # min(k / l1_tag_small_lines_per_cycle, l1_tag_request_cycles + k / l1_tag_lines_per_cycle) the tag
+    # lookups of k lines; its k-th line reaches the cache at max(its bank wavefront x
+    # l1_tag_line_spacing, k / l1_tag_lines_per_cycle) after the request's start.
+    l1_bank_conflicts: bool = False
+    l1_tag_small_lines_per_cycle: float = 2.0
+    l1_tag_lines_per_cycle: float = 4.0
+    l1_tag_request_cycles: float = 1.0
     replays: bool = True  # every transaction after the first costs an issue slot (Fermi/Kepler)
     sector_bytes: int = 32
     # -- L2 (shared, banked by address) -------------------------------------------------------------------
@@ -231,6 +245,9 @@ class GPUConfig:
               and not self.l1_data_stage_pipelined)
              or self.l1_tag_cycles_per_line > 0, "l1_load_cycles_per_word, l1_vector_load_latency, "
              "l1_load_group_latency and l1_data_stage_pipelined need the L1 tag stage (l1_tag_cycles_per_line > 0): the data stage is its partner")
+        need(not self.l1_bank_conflicts or (self.l1_tag_cycles_per_line > 0 and not self.l1_data_stage_pipelined),
+             "l1_bank_conflicts needs the L1 tag stage (l1_tag_cycles_per_line > 0) as one stage "
+             "(l1_data_stage_pipelined False)")
         need(self.shared_banks in (16, 32), "shared_banks must be 16 or 32")
         need(self.two_level_active >= 1, "two_level_active must be >= 1")
         need(_pow2(self.dram_interleave) and self.dram_interleave >= self.l2_line, "dram_interleave: power of two >= l2_line")

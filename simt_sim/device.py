@@ -240,6 +240,9 @@ class Device:
             fcfg[K.FC_DATA_CYCLES], fcfg[K.FC_VEC_LAT] = cfg.l1_load_cycles_per_word, cfg.l1_vector_load_latency
             fcfg[K.FC_GROUP_LAT] = cfg.l1_load_group_latency
             fcfg[K.FC_DATA_PIPELINED] = 1.0 if cfg.l1_data_stage_pipelined else 0.0
+            fcfg[K.FC_BANK_CONFLICTS] = 1.0 if cfg.l1_bank_conflicts else 0.0
+            fcfg[K.FC_TAG_SMALL_LPC], fcfg[K.FC_TAG_LPC] = cfg.l1_tag_small_lines_per_cycle, cfg.l1_tag_lines_per_cycle
+            fcfg[K.FC_TAG_REQUEST] = cfg.l1_tag_request_cycles
             fcfg[K.FC_LEVEL_HIT + S.LEVEL_L1] = cfg.l1_hit_latency
             fcfg[K.FC_LEVEL_HIT + S.LEVEL_RO] = cfg.l1_hit_latency if cfg.ro_via_l1 else cfg.ro_hit_latency
             fcfg[K.FC_LEVEL_HIT + S.LEVEL_L2] = der["l2_hit"]

@@ -29,8 +29,8 @@ from .state import LEVEL_L2, Cache, new_cache  # noqa: F401  (new_cache re-expor
 MC_L1_ACCESS, MC_L1_HIT, MC_L1_MISS, MC_RO_ACCESS, MC_RO_HIT, MC_RO_MISS = 0, 1, 2, 3, 4, 5
 MC_L2_ACCESS, MC_L2_HIT, MC_L2_MISS, MC_L2_WRITEBACK, MC_DRAM_READ_BYTES, MC_DRAM_WRITE_BYTES = 6, 7, 8, 9, 10, 11
 MC_MSHR_STALL_EVENTS, MC_ATOMICS, MC_ATOMIC_CONFLICTS, MC_SHARED_REQUESTS, MC_SHARED_BANK_CONFLICTS = 12, 13, 14, 15, 16
-MC_L1_WRITEBACK, MC_L1_EVICT_ON_WRITE, MC_MSHR_MERGES, MC_L1_TAG_LOOKUPS = 17, 18, 19, 20
-N_MEM_COUNTERS = 21
+MC_L1_WRITEBACK, MC_L1_EVICT_ON_WRITE, MC_MSHR_MERGES, MC_L1_TAG_LOOKUPS, MC_L1_DATA_WAVEFRONTS = 17, 18, 19, 20, 21
+N_MEM_COUNTERS = 22
 # float accumulators in mem_fctr
 MF_DRAM_BUSY, MF_L2_BUSY, MF_MSHR_WAIT, MF_L1_TAG_WAIT, MF_L1_STAGE_BUSY, MF_L1_DATA_BUSY, MF_L1_DATA_WAIT = range(7)
 N_MEM_FCOUNTERS = 7
@@ -568,6 +568,25 @@ def coalesce(word_buf, n_words, seg, sector, line_bytes, seg_buf, sec_buf, line_
 
 
 @inline_unit
+def bank_wavefronts(word_buf, n_words, distinct_buf, bank_count):
+    """The L1 data banks' wavefronts of a request: the most distinct 32-bit words (of any lines) that
+    fall in one of the 32 banks (word index mod 32); lanes reading the same word share it."""
+    for b in range(32):
+        bank_count[b] = 0
+    n_distinct = 0
+    most = 0
+    for i in range(n_words):
+        w = word_buf[i]
+        n_new = _add_distinct(distinct_buf, n_distinct, w)
+        if n_new != n_distinct:
+            n_distinct = n_new
+            c = bank_count[w & 31] + 1
+            bank_count[w & 31] = c
+            most = max(most, c)
+    return most
+
+
+@inline_unit
 def _global_timing(space, is_load, is_store, n_words, mask, nbytes, sm, cycle, icfg, fcfg, ms, scr, mem_ctr, mem_fctr,
                    stamp):
     """Global, local and read-only accesses: coalesce, then walk each transaction through the
@@ -626,11 +645,26 @@ def _global_timing(space, is_load, is_store, n_words, mask, nbytes, sm, cycle, i
         out[0] = done
         return
     tag_buf = scr.line  # free here: coalesce's line list is only counted
+    banked = tag_cycles > 0.0 and fcfg[K.FC_BANK_CONFLICTS] != 0.0
+    n_bank = 0
+    n_tag_all = 1
+    if tag_cycles > 0.0:
+        # the data banks' wavefronts (scr.sec is free: coalesce's sector list is only counted), counted
+        # in both modes; with bank conflicts they also time the request
+        n_bank = bank_wavefronts(word_buf, n_words, scr.sec, scr.bank)
+        mem_ctr[MC_L1_DATA_WAVEFRONTS] += max(n_bank, nbytes >> 2)
+        if banked:  # the request's distinct tag lines, to spread its bank wavefronts over them
+            n_tag_all = 0
+            for i in range(n_seg):
+                n_tag_all = _add_distinct(tag_buf, n_tag_all, (seg_buf[i] * seg) >> icfg[K.IC_TAG_SHIFT])
     for i in range(n_seg):
         addr_seg = seg_buf[i] * seg
         if tag_cycles > 0.0:  # the segment's tag line is the request's k-th distinct one
             k, n_tag = _index_in_distinct(tag_buf, n_tag, addr_seg >> icfg[K.IC_TAG_SHIFT])
-            t_issue = t_start + k * fcfg[K.FC_TAG_SPACING]
+            if banked:  # its bank wavefront, or its place in the tag lookups, whichever is later
+                t_issue = t_start + max(((k * n_bank) // n_tag_all) * fcfg[K.FC_TAG_SPACING], k / fcfg[K.FC_TAG_LPC])
+            else:
+                t_issue = t_start + k * fcfg[K.FC_TAG_SPACING]
         else:
             t_issue = np.float64(cycle + i)  # the LSU handles one transaction per cycle
         if is_load:
@@ -654,6 +688,9 @@ def _global_timing(space, is_load, is_store, n_words, mask, nbytes, sm, cycle, i
         done = max(done, t)
     if tag_cycles > 0.0:
         busy = n_tag * tag_cycles
+        if banked:  # the tag lookups of its lines, or its conflicting bank wavefronts
+            busy = max(min(n_tag / fcfg[K.FC_TAG_SMALL_LPC], fcfg[K.FC_TAG_REQUEST] + n_tag / fcfg[K.FC_TAG_LPC]),
+                       n_bank * tag_cycles)
         if is_load:
             # the data stage returns one 32-bit word per lane per FC_DATA_CYCLES (0: not modelled),
             # whatever the lanes: in the tag stage's time (one resource), or in a stage of its own

@@ -38,7 +38,7 @@ Scheds = namedtuple("Scheds", "busy last unit_free vec since next sample_at wait
 Cache = namedtuple("Cache", "tag lru ready dirty")
 MemSys = namedtuple("MemSys", "mem_u shared_u caches l2_bank_free dram_free mshr tag_free data_free alloc_start alloc_end rng")
 Counters = namedtuple("Counters", "ctr hist stall sched_stall mem_ctr mem_fctr gctr warp_ctr pc_ctr err loop loop_f")
-Scratch = namedtuple("Scratch", "lane_u lane_f seg sec word line mem_out scan_region scan_reason")
+Scratch = namedtuple("Scratch", "lane_u lane_f seg sec word line mem_out scan_region scan_reason bank")
 
 # cache levels: index into MemSys.caches (the per-SM levels first, then the shared L2)
 LEVEL_L1, LEVEL_RO, LEVEL_L2 = 0, 1, 2
@@ -60,4 +60,5 @@ def new_scratch(n_warps_per_sched: int) -> Scratch:
     lane_u = np.zeros((4, 32), np.uint32)
     return Scratch(lane_u, lane_u.view(np.float32), np.zeros(128, np.int64), np.zeros(128, np.int64),
                    np.zeros(128, np.int64), np.zeros(128, np.int64), np.zeros(4, np.float64),
-                   np.zeros(max(1, n_warps_per_sched), np.int64), np.zeros(max(1, n_warps_per_sched), np.int64))
+                   np.zeros(max(1, n_warps_per_sched), np.int64), np.zeros(max(1, n_warps_per_sched), np.int64),
+                   np.zeros(32, np.int64))

@@ -20,7 +20,8 @@ SCHED_STATE_NAMES = ("issued", "not_selected", "scoreboard", "memory", "barrier"
 MEM_COUNTER_NAMES = ("l1_accesses", "l1_hits", "l1_misses", "ro_accesses", "ro_hits", "ro_misses", "l2_accesses",
                      "l2_hits", "l2_misses", "l2_writebacks", "dram_read_bytes", "dram_write_bytes",
                      "mshr_stall_events", "atomics", "atomic_conflicts", "shared_requests", "shared_bank_conflicts",
-                     "l1_writebacks", "l1_evict_on_write", "hits_on_inflight_lines", "l1_tag_lookups")
+                     "l1_writebacks", "l1_evict_on_write", "hits_on_inflight_lines", "l1_tag_lookups",
+                     "l1_data_wavefronts")
 MEM_FCOUNTER_NAMES = ("dram_busy_cycles", "l2_busy_cycles", "mshr_wait_cycles", "l1_tag_wait_cycles",
                       "l1_stage_busy_cycles", "l1_data_busy_cycles", "l1_data_wait_cycles")
 assert len(COUNTER_NAMES) == E.N_COUNTERS and len(WARP_STATE_NAMES) == E.N_WARP_STATES

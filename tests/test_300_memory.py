@@ -410,6 +410,42 @@ def test_316_exact_l1_data_stage_timing():
             GTX590.with_(**{knob: 1.0 if knob != "l1_data_stage_pipelined" else True})
 
 
+def test_319_exact_l1_bank_conflicts():
+    """l1_bank_conflicts: a request holds the L1 stage max(T(lines), bank wavefronts, words), T(k) =
+    min(k / 2, 1 + k / 4), a bank wavefront being one of the distinct words in its busiest bank (word
+    index mod 32); its k-th line reaches the cache at max(its wavefront x 2.28, k / 4). The counter
+    l1_data_wavefronts (max(wavefronts, words) per request) is kept in both modes."""
+    from simt_sim.config import H100
+
+    def run(stride_words, threads, banks):
+        dev = Device(H100.with_(n_sm=1, l1_bank_conflicts=banks))
+        src = dev.upload(np.zeros(32 * 33 * 2, np.uint32))
+        out = dev.malloc(8 * threads)
+        st = dev.launch(_tag_stage_kernel(stride_words), 1, threads, {"src": src, "out": out})
+        t = dev.download(out, 2 * threads, np.int32).reshape(-1, 2)
+        m = st.memory
+        return (t[::32, 1] - t[::32, 0]).tolist(), m["l1_stage_busy_cycles"], m["l1_data_wavefronts"], m["l1_tag_wait_cycles"]
+
+    # lane l at word 32 l: 32 lines, every word in bank 0, 32 wavefronts: the same as a cycle per line
+    # (test_315: 109; 2 loads x 32 + 2 stores x 2 lines = 68 busy). The stores' words 2 l (and 2 l + 1):
+    # lanes l and l + 16 share a bank, 2 wavefronts each: 2 x 32 + 2 x 2 = 68 wavefronts
+    assert run(32, 32, True) == run(32, 32, False) == ([109], 68.0, 68, 0.0)
+    # lane l at word 33 l: 32 lines (33 l / 32 = l), banks l: one wavefront. The load holds the stage
+    # T(32) = min(16, 1 + 8) = 9 cycles, its last line enters at 31 / 4 = 7.75 and hits (36): done at
+    # L + 43.75, ready at L + 44, t1 - t0 = 1 + 44 + 1 = 46; busy 2 x 9 + 2 stores x max(T(2) = 1, 2) = 22;
+    # wavefronts 2 x 1 + 2 x 2 = 6. A cycle per line: 109, 68, and the same 6 counted
+    assert run(33, 32, True) == ([46], 22.0, 6, 0.0)
+    assert run(33, 32, False) == ([109], 68.0, 6, 0.0)
+    # two warps on two schedulers: warp 1's loads wait 9 cycles each behind warp 0's (warm-up and timed:
+    # 18) and one of its stores 1 behind warp 0's: [46, 46 + 9]
+    assert run(33, 64, True) == ([46, 55], 44.0, 12, 19.0)
+    # with the data stage pipelined the bank model is refused (it times one stage)
+    with pytest.raises(ConfigError, match="l1_bank_conflicts needs the L1 tag stage"):
+        H100.with_(l1_bank_conflicts=True, l1_data_stage_pipelined=True)
+    with pytest.raises(ConfigError, match="l1_bank_conflicts needs the L1 tag stage"):
+        GTX590.with_(l1_bank_conflicts=True)
+
+
 def test_317_exact_pipelined_l1_data_stage():
     """With l1_data_stage_pipelined the data stage has its own queue after the tag stage: a request's
     tag lookups hold the tag stage only, and a load waits in the data stage behind earlier data."""

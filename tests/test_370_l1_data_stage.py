@@ -181,5 +181,77 @@ def test_377_the_mixed_chase_measures_one_stage():
     for k in (4, 8, 16):
         assert per_warp(gpu, "a", k) == pytest.approx(k, rel=0.01)
     assert per_warp(gpu, "b16", 1) == pytest.approx(4.0, rel=0.03) and per_warp(gpu, "b8", 1) > 2.0
+    # every kernel held 64 warps by registers (20-24 a thread); the mixed chases' two blocks (and the
+    # 1-line chain's) still ran their timed passes one after the other (overlap 0), the others side by side
+    raw = json.loads(Path(LB.MIX_FILES[0]).read_text())["results"]
+    assert all(v["co_resident"] and v["regs_per_thread"] <= 32 for v in raw.values() if v["warps_per_sm"] > 1)
+    apart = {k for k, v in raw.items() if k.endswith("W64") and v["timed_overlap_median"] == 0.0}
+    assert apart == {k for k in raw if k.startswith("mix") and k.endswith("W64")} | {"a_k1_W64"}
+    assert all(v["timed_overlap_median"] > 0.85 for k, v in raw.items() if k.endswith("W64") and k not in apart)
+    # 32 one-warp blocks (no __syncthreads keeps them in step) sum the same: k + 4 for 16 B
+    sync = _load("l1_mix_sync_measured_h200.json")["results"]
+    for k in (4, 16):
+        r = sync[LB.mix_sync_key("mix16", k, 32, 1)]
+        assert r["cycles_per_trip_median"] / 32 == pytest.approx(k + 4, rel=0.01) and r["timed_overlap_median"] > 0.9
     text = (ROOT / "docs" / "hardware_correlation.md").read_text()
     assert text.split(LB.MIX_DOC[0])[1].split(LB.MIX_DOC[1])[0].strip() == LB.table_mix(*LB.MIX_FILES).strip()
+
+
+def test_379_the_l1_data_banks():
+    """measure-bank (l1_bank_measured_h200.json): k lines per request, lane group g at word / entry
+    g x stride. All in one bank (stride 0): k cycles per request and warp; spread, the busiest bank's
+    words d cost d cycles until the tag lookups' T(k) ~ min(k / 2, 1 + k / 4) and the 16-B load's
+    4 words take over (4-B k = 32: d = 32, 16 -> 31.95, 15.98; d <= 8 -> 9.34 = T(32) + 0.34).
+    l1_bank_conflicts reproduces it within 11% where the GPU is throughput-bound; the line model charges
+    k. ncu's L1TEX throughput is the data pipe's wavefronts (l1tex_breakdown_h200.json), and the
+    engine's wavefront count is within 11% of them on four 8-SM shares, where the line model's stage
+    is up to 40% over (l1_wavefronts_simulated.json)."""
+    import l1tex_breakdown as B
+
+    gpu, lines, banks = (json.loads(Path(f).read_text()) for f in LB.BANK_FILES)
+    assert gpu["device"] == "NVIDIA H200" and banks["overrides"] == {"l1_bank_conflicts": True} and "overrides" not in lines
+    per = lambda r, w, k, s, n: r["results"][LB.bank_key(w, k, s, n)]["cycles_per_load_median"] / n  # noqa: E731
+    t = lambda k: min(k / 2, 1 + k / 4)  # noqa: E731
+    checked = 0
+    for w, cases in LB.BANK_CASES.items():
+        for k, strides in cases:
+            for s in strides:
+                d = LB.bank_words(w, k, s)
+                model = max(t(k), d, w // 4)
+                g64 = per(gpu, w, k, s, 64)
+                assert per(gpu, w, k, s, 32) == pytest.approx(g64, rel=0.035) or k <= 2  # throughput-bound (k=4 spread: 2.11, 2.05)
+                if k <= 2 and w == 4:
+                    continue  # latency-bound at 32 warps, and below a cycle at 64
+                # the GPU: max(T(k), d, words), the spread rows 0.05-0.6 above T(k)
+                assert -0.06 <= g64 - model <= 0.65, (w, k, s, g64, model)  # k = 32, stride 0: 31.95
+                assert per(banks, w, k, s, 64) == pytest.approx(g64, rel=0.11)
+                assert per(lines, w, k, s, 64) == pytest.approx(max(k, w // 4), rel=0.02)  # a cycle per line
+                checked += 1
+    assert checked == 33  # 4-B: 2 + 4 + 5 + 6 (k = 4 ... 32), 16-B: 2 + 2 + 4 + 4 + 4
+    # ncu: the L1TEX throughput is the LSU data pipe's wavefronts in every profiled kernel
+    br = _load("l1tex_breakdown_h200.json")
+    assert br["device"] == "NVIDIA H200" and len(br["configs"]) == 6
+    for r in br["configs"].values():
+        assert r[B.THROUGHPUT] == r["l1tex__data_pipe_lsu_wavefronts.sum.pct_of_peak_sustained_elapsed"]
+        assert r["l1tex__data_pipe_lsu_wavefronts.sum"] == pytest.approx(r[B.THROUGHPUT] / 100 * r["sm__cycles_elapsed.sum"],
+                                                                       rel=0.01)  # one wavefront per SM cycle
+    # the engine's count against ncu's, and the line model's stage cycles
+    sim, ncu = _load("l1_wavefronts_simulated.json")["configs"], _load("timing_ncu.json")
+    err = {k: (v["wavefronts_card"] / B.ncu_wavefronts(ncu[k]) - 1, v["stage_busy_card"] / B.ncu_wavefronts(ncu[k]) - 1)
+           for k, v in sim.items()}
+    assert all(abs(a) <= 0.11 for a, _ in err.values()) and max(b for _, b in err.values()) > 0.35
+    assert [round(a, 2) for a, _ in err.values()] == [-0.06, -0.08, -0.09, 0.11]
+
+
+def test_380_the_committed_wavefront_counts_are_the_engines():
+    """l1_wavefronts_simulated.json is what the engine counts now: Sibenik's primary rays on 8 SMs
+    again, hits checked, every count equal."""
+    import l1tex_breakdown as B
+    from traversal_programs.scenes import shared_scene_path
+
+    if shared_scene_path("sibenik") is None:
+        pytest.skip("shared scene 'sibenik' not found (../shared/scenes or $SIMT_SIM_SCENES)")
+
+    rec = _load("l1_wavefronts_simulated.json")["configs"]["sibenik/1/while_while"]
+    now = B.simulate_wavefronts("sibenik", 1, "while_while")
+    assert now == rec

@@ -139,7 +139,7 @@ __device__ __forceinline__ unsigned ld_nc(const unsigned* __restrict__ t, unsign
         return a ^ b ^ c ^ d;
     }
 }
-template <int WIDTH>
+template <int WIDTH, bool WARPS = false>
 __device__ void chase_data(const unsigned* __restrict__ table, unsigned lane_mask, int iters, unsigned* counters,
                            long long* spans, unsigned* smids, unsigned* sink)
 {
@@ -149,7 +149,9 @@ __device__ void chase_data(const unsigned* __restrict__ table, unsigned lane_mas
     if (threadIdx.x == 0) base = atomicAdd(&counters[smid], blockDim.x >> 5);
     __syncthreads();
     const unsigned chain = base + (threadIdx.x >> 5);
-    const bool active = (lane_mask >> (threadIdx.x & 31)) & 1u;
+    // measure-smsp-latency (WARPS): lane_mask names the block's warps that run (a warp's scheduler is
+    // its number mod 4)
+    const bool active = (lane_mask >> (WARPS ? threadIdx.x >> 5 : threadIdx.x & 31)) & 1u;
     unsigned p = ((smid * 37u + chain * 17u) & 127u) * 8u;
     if (active)
         for (int i = 0; i < iters; i++) p = ld_nc<WIDTH>(table, p);  // warm-up pass
@@ -250,6 +252,7 @@ extern "C" __global__ void __launch_bounds__(1024, 2) chase_mix16(const unsigned
 extern "C" __global__ void __launch_bounds__(1024, 2) chase_mix_a(const unsigned* t, unsigned g, int n, unsigned* c, long long* o, unsigned* s, unsigned* k) { chase_mix<16, 1>(t, g, n, c, o, s, k); }
 extern "C" __global__ void __launch_bounds__(1024, 2) chase_mix_b8(const unsigned* t, unsigned g, int n, unsigned* c, long long* o, unsigned* s, unsigned* k) { chase_mix<8, 2>(t, g, n, c, o, s, k); }
 extern "C" __global__ void __launch_bounds__(1024, 2) chase_mix_b16(const unsigned* t, unsigned g, int n, unsigned* c, long long* o, unsigned* s, unsigned* k) { chase_mix<16, 2>(t, g, n, c, o, s, k); }
+extern "C" __global__ void chase_warps4(const unsigned* t, unsigned m, int n, unsigned* c, long long* o, unsigned* s, unsigned* k) { chase_data<4, true>(t, m, n, c, o, s, k); }
 extern "C" __global__ void chase_data4(const unsigned* t, unsigned m, int n, unsigned* c, long long* o, unsigned* s, unsigned* k) { chase_data<4>(t, m, n, c, o, s, k); }
 extern "C" __global__ void chase_data8(const unsigned* t, unsigned m, int n, unsigned* c, long long* o, unsigned* s, unsigned* k) { chase_data<8>(t, m, n, c, o, s, k); }
 extern "C" __global__ void chase_data16(const unsigned* t, unsigned m, int n, unsigned* c, long long* o, unsigned* s, unsigned* k) { chase_data<16>(t, m, n, c, o, s, k); }
@@ -402,7 +405,9 @@ def sm_shape(warps: int, n_sm: int) -> tuple[int, int]:
         return 1, 32
     if warps <= 32:
         return n_sm, 32 * warps
-    return n_sm * (warps // 32), 1024
+    if warps % 2 or warps > 64:
+        raise ValueError(f"{warps} warps per SM: more than 32 run as two blocks, so an even number up to 64")
+    return n_sm * 2, 16 * warps
 
 
 def resident_warps(regs_per_thread: int, threads_per_block: int, regs_per_sm: int = 65536,
@@ -559,6 +564,41 @@ def _write_json_atomic(res: dict, out_path: str) -> None:
     tmp = out_path + ".tmp"
     Path(tmp).write_text(json.dumps(res, indent=1))
     os.replace(tmp, out_path)
+
+
+LOAD_WARPS = (1, 2, 4, 8, 12, 16, 20, 24, 28, 32, 40, 48, 56, 64)
+
+
+def measure_load_latency(out_path: str, repeats: int = 3) -> None:
+    """chase_data with every lane on one word (a broadcast 4- or 16-B hit) at 1 ... 64 warps per SM:
+    the L1 hit's latency under load, where the requests per cycle stay below the stage's one."""
+    _, n_sm, mod, res, t, sink = _hit_table_setup()
+    for width in (4, 16):
+        fn = mod.get_function(f"chase_data{width}")
+        for warps in LOAD_WARPS:
+            r = res["results"][data_key(width, 0xFFFFFFFF, warps)] = {
+                "width": width, "lane_mask": 0xFFFFFFFF, "active_lanes": 32, "warps_per_sm": warps,
+                **_time_per_sm_chase(fn, 0xFFFFFFFF, warps, n_sm, t, sink, repeats, "load")}
+            print(f"{data_key(width, 0xFFFFFFFF, warps):20s} {r['cycles_per_load_median']:8.1f} cycles/load "
+                  f"({r['cycles_per_load_median'] / warps:6.2f} per warp)", flush=True)
+    _write_json_atomic(res, out_path)
+
+
+SMSP_MASKS = {"4 on one scheduler": 0x00001111, "8 on one": 0x11111111, "16 on two": 0x33333333,
+              "24 on three": 0x77777777, "4 spread": 0x0000000F, "8 spread": 0x000000FF, "16 spread": 0x0000FFFF,
+              "24 spread": 0x00FFFFFF, "32 spread": 0xFFFFFFFF}
+
+
+def measure_smsp_latency(out_path: str, repeats: int = 3) -> None:
+    """One block of 32 warps per SM, only the warps of a mask chasing (a broadcast 4-B hit each): whether
+    the L1 hit's latency under load follows the SM's warps in flight or one scheduler's."""
+    _, n_sm, mod, res, t, sink = _hit_table_setup()
+    fn = mod.get_function("chase_warps4")
+    for name, mask in SMSP_MASKS.items():
+        r = res["results"][name] = {"warp_mask": mask, "warps": bin(mask).count("1"),
+                                    **_time_per_sm_chase(fn, mask, 32, n_sm, t, sink, repeats, "load")}
+        print(f"{name:20s} {r['cycles_per_load_median']:8.1f} cycles/load", flush=True)
+    _write_json_atomic(res, out_path)
 
 
 def measure_data(out_path: str, repeats: int = 3) -> None:
@@ -1219,6 +1259,10 @@ def main(argv=None) -> int:
     p.add_argument("out")
     p = sub.add_parser("measure-data")
     p.add_argument("out")
+    p = sub.add_parser("measure-smsp-latency")
+    p.add_argument("out")
+    p = sub.add_parser("measure-load-latency")
+    p.add_argument("out")
     p = sub.add_parser("measure-bank")
     p.add_argument("out")
     p = sub.add_parser("measure-mix-sync")
@@ -1259,6 +1303,10 @@ def main(argv=None) -> int:
         measure_sm(a.out)
     elif a.cmd == "measure-data":
         measure_data(a.out)
+    elif a.cmd == "measure-smsp-latency":
+        measure_smsp_latency(a.out)
+    elif a.cmd == "measure-load-latency":
+        measure_load_latency(a.out)
     elif a.cmd == "measure-bank":
         measure_bank(a.out)
     elif a.cmd == "measure-mix-sync":

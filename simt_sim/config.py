@@ -70,7 +70,8 @@ FIELD_RULES = {
     "l1_vector_load_latency": ("number", 0), "l1_load_group_latency": ("number", 0),
     "l1_data_stage_pipelined": ("bool", None), "l1_bank_conflicts": ("bool", None),
     "l1_tag_small_lines_per_cycle": ("number", POSITIVE), "l1_tag_lines_per_cycle": ("number", POSITIVE),
-    "l1_tag_request_cycles": ("number", 0),
+    "l1_tag_request_cycles": ("number", 0), "l1_sched_load_latency": ("number", 0),
+    "l1_sched_load_free": ("int", 0), "l1_sched_load_max": ("number", 0),
     "sector_bytes": ("int", POSITIVE),
     "l2_bytes": ("int", POSITIVE), "l2_line": ("int", POSITIVE), "l2_ways": ("int", POSITIVE),
     "l2_banks": ("int", POSITIVE), "l2_hit_latency": ("int", 1), "l2_bank_bytes_per_cycle": ("number", POSITIVE),
@@ -196,6 +197,13 @@ class GPUConfig:
     l1_tag_small_lines_per_cycle: float = 2.0
     l1_tag_lines_per_cycle: float = 4.0
     l1_tag_request_cycles: float = 1.0
+    # A global / local / read-only load through the tag stage arrives `l1_sched_load_latency` cycles later
+    # for each load of its own scheduler still in flight beyond the first `l1_sched_load_free`, at most
+    # `l1_sched_load_max` later (0: not modelled): the GPU's L1 hit latency grows with one scheduler's
+    # loads in flight, not the SM's.
+    l1_sched_load_latency: float = 0.0
+    l1_sched_load_free: int = 1
+    l1_sched_load_max: float = 16.0
     replays: bool = True  # every transaction after the first costs an issue slot (Fermi/Kepler)
     sector_bytes: int = 32
     # -- L2 (shared, banked by address) -------------------------------------------------------------------
@@ -248,6 +256,8 @@ class GPUConfig:
         need(not self.l1_bank_conflicts or (self.l1_tag_cycles_per_line > 0 and not self.l1_data_stage_pipelined),
              "l1_bank_conflicts needs the L1 tag stage (l1_tag_cycles_per_line > 0) as one stage "
              "(l1_data_stage_pipelined False)")
+        need(self.l1_sched_load_latency == 0 or self.l1_tag_cycles_per_line > 0,
+             "l1_sched_load_latency needs the L1 tag stage (l1_tag_cycles_per_line > 0)")
         need(self.shared_banks in (16, 32), "shared_banks must be 16 or 32")
         need(self.two_level_active >= 1, "two_level_active must be >= 1")
         need(_pow2(self.dram_interleave) and self.dram_interleave >= self.l2_line, "dram_interleave: power of two >= l2_line")

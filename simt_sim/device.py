@@ -243,6 +243,8 @@ class Device:
             fcfg[K.FC_BANK_CONFLICTS] = 1.0 if cfg.l1_bank_conflicts else 0.0
             fcfg[K.FC_TAG_SMALL_LPC], fcfg[K.FC_TAG_LPC] = cfg.l1_tag_small_lines_per_cycle, cfg.l1_tag_lines_per_cycle
             fcfg[K.FC_TAG_REQUEST] = cfg.l1_tag_request_cycles
+            fcfg[K.FC_SCHED_LOAD_LAT], fcfg[K.FC_SCHED_LOAD_FREE] = cfg.l1_sched_load_latency, cfg.l1_sched_load_free
+            fcfg[K.FC_SCHED_LOAD_MAX] = cfg.l1_sched_load_max
             fcfg[K.FC_LEVEL_HIT + S.LEVEL_L1] = cfg.l1_hit_latency
             fcfg[K.FC_LEVEL_HIT + S.LEVEL_RO] = cfg.l1_hit_latency if cfg.ro_via_l1 else cfg.ro_hit_latency
             fcfg[K.FC_LEVEL_HIT + S.LEVEL_L2] = der["l2_hit"]
@@ -303,7 +305,8 @@ class Device:
         seed = 0 if self.memory_jitter_seed is None else int(self.memory_jitter_seed)
         rng = np.array([(seed * 0x9E3779B97F4A7C15 + 0x2545F4914F6CDD1D) & 0xFFFFFFFFFFFFFFFF or 1], np.uint64)
         ms = S.MemSys(self._mem, np.zeros(max(1, n_sm * bps * shared_words), np.uint32), (l1, ro, l2), l2_bank_free,
-                      dram_free, mshr, np.zeros(n_sm, np.float64), np.zeros(n_sm, np.float64), starts[order], ends[order], rng)
+                      dram_free, mshr, np.zeros(n_sm, np.float64), np.zeros(n_sm, np.float64),
+                      np.zeros((n_sm * cfg.n_schedulers, M.SCHED_LOAD_SLOTS), np.float64), starts[order], ends[order], rng)
         ctrs = S.Counters(np.zeros((n_regions, E.N_COUNTERS), np.int64), np.zeros((n_regions, 33), np.int64),
                           np.zeros((n_regions, E.N_WARP_STATES), np.int64), np.zeros(E.N_SCHED_STATES, np.int64),
                           np.zeros(M.N_MEM_COUNTERS, np.int64), np.zeros(M.N_MEM_FCOUNTERS, np.float64),

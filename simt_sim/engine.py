@@ -893,7 +893,7 @@ def issue_instruction(g, sm, s, q, cycle, n_issue_this, sample, timing, stamp, p
     if kind == isa.KIND_MEM:
         # -------- memory --------
         mod = code[pc, isa.F_MOD]
-        memory_op(op, mod, d, code[pc, isa.F_A], code[pc, isa.F_B], code[pc, isa.F_C], code[pc, isa.F_IMM], g, sm,
+        memory_op(op, mod, d, code[pc, isa.F_A], code[pc, isa.F_B], code[pc, isa.F_C], code[pc, isa.F_IMM], g, sm, s,
                   emask, cycle, icfg, fcfg, ms, warps, scr, ctrs, stamp)
         if err[0] != E_OK:
             err[1] = pc

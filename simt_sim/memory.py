@@ -33,7 +33,9 @@ MC_L1_WRITEBACK, MC_L1_EVICT_ON_WRITE, MC_MSHR_MERGES, MC_L1_TAG_LOOKUPS, MC_L1_
 N_MEM_COUNTERS = 22
 # float accumulators in mem_fctr
 MF_DRAM_BUSY, MF_L2_BUSY, MF_MSHR_WAIT, MF_L1_TAG_WAIT, MF_L1_STAGE_BUSY, MF_L1_DATA_BUSY, MF_L1_DATA_WAIT = range(7)
-N_MEM_FCOUNTERS = 7
+MF_SCHED_LOAD_DELAY = 7
+N_MEM_FCOUNTERS = 8
+SCHED_LOAD_SLOTS = 16  # a scheduler's loads in flight that l1_sched_load_latency counts
 # access counters of each per-SM level: (accesses, hits, misses)
 LEVEL_COUNTERS = ((MC_L1_ACCESS, MC_L1_HIT, MC_L1_MISS), (MC_RO_ACCESS, MC_RO_HIT, MC_RO_MISS))
 assert all(LEVEL_COUNTERS[k] == (3 * k, 3 * k + 1, 3 * k + 2) for k in range(2))
@@ -307,7 +309,7 @@ def _set_error(err, code, pc, g, lane, addr, cycle, block, extra):
 
 # ---- one warp memory instruction ---------------------------------------------------------------------
 @inline_unit
-def memory_op(op, mod, d, a, b, c, imm, g, sm, mask, cycle, icfg, fcfg, ms, warps, scr, ctrs, stamp):
+def memory_op(op, mod, d, a, b, c, imm, g, sm, q, mask, cycle, icfg, fcfg, ms, warps, scr, ctrs, stamp):
     """Execute a load/store/atomic for the lanes in mask and time it. Results in scr.mem_out =
     [completion time, transactions, sectors, replays (issue slots beyond the first)]; a fault is
     recorded in ctrs.err (the caller fills in the pc)."""
@@ -426,7 +428,7 @@ def memory_op(op, mod, d, a, b, c, imm, g, sm, mask, cycle, icfg, fcfg, ms, warp
     if space == isa.SPACE_SHARED:
         _shared_timing(n_words, is_load, is_store, cycle, icfg, fcfg, scr, mem_ctr)
     else:
-        _global_timing(space, is_load, is_store, n_words, mask, nbytes, sm, cycle, icfg, fcfg, ms, scr, mem_ctr,
+        _global_timing(space, is_load, is_store, n_words, mask, nbytes, sm, q, cycle, icfg, fcfg, ms, scr, mem_ctr,
                        mem_fctr, stamp)
     jitter = icfg[K.IC_JITTER_CYCLES]
     if jitter > 0:
@@ -568,6 +570,25 @@ def coalesce(word_buf, n_words, seg, sector, line_bytes, seg_buf, sec_buf, line_
 
 
 @inline_unit
+def sched_load_delay(sched_loads, row, cycle, done, fcfg, mem_fctr):
+    """The scheduler's loads in flight (their completion times in sched_loads[row], SCHED_LOAD_SLOTS of
+    them kept) delay this load FC_SCHED_LOAD_LAT each beyond FC_SCHED_LOAD_FREE, at most
+    FC_SCHED_LOAD_MAX; its own completion then takes the slot of the one done earliest."""
+    n = 0
+    oldest = 0
+    for k in range(SCHED_LOAD_SLOTS):
+        if sched_loads[row, k] > cycle:
+            n += 1
+        if sched_loads[row, k] < sched_loads[row, oldest]:
+            oldest = k
+    extra = min(fcfg[K.FC_SCHED_LOAD_MAX], fcfg[K.FC_SCHED_LOAD_LAT] * max(0.0, n - fcfg[K.FC_SCHED_LOAD_FREE]))
+    mem_fctr[MF_SCHED_LOAD_DELAY] += extra
+    done += extra
+    sched_loads[row, oldest] = done
+    return done
+
+
+@inline_unit
 def bank_wavefronts(word_buf, n_words, distinct_buf, bank_count):
     """The L1 data banks' wavefronts of a request: the most distinct 32-bit words (of any lines) that
     fall in one of the 32 banks (word index mod 32); lanes reading the same word share it."""
@@ -587,8 +608,8 @@ def bank_wavefronts(word_buf, n_words, distinct_buf, bank_count):
 
 
 @inline_unit
-def _global_timing(space, is_load, is_store, n_words, mask, nbytes, sm, cycle, icfg, fcfg, ms, scr, mem_ctr, mem_fctr,
-                   stamp):
+def _global_timing(space, is_load, is_store, n_words, mask, nbytes, sm, q, cycle, icfg, fcfg, ms, scr, mem_ctr,
+                   mem_fctr, stamp):
     """Global, local and read-only accesses: coalesce, then walk each transaction through the
     hierarchy (front level -> L2 -> DRAM); atomics are performed at L2."""
     word_buf = scr.word
@@ -715,6 +736,8 @@ def _global_timing(space, is_load, is_store, n_words, mask, nbytes, sm, cycle, i
         ms.tag_free[sm] = t_start + busy
         mem_fctr[MF_L1_STAGE_BUSY] += busy
         mem_ctr[MC_L1_TAG_LOOKUPS] += n_tag
+        if is_load and fcfg[K.FC_SCHED_LOAD_LAT] > 0.0:
+            done = sched_load_delay(ms.sched_loads, sm * icfg[K.IC_N_SCHED] + q, cycle, done, fcfg, mem_fctr)
     out[0] = done
 
 

@@ -36,7 +36,8 @@ Blocks = namedtuple("Blocks", "state ctaid live bar")
 Scheds = namedtuple("Scheds", "busy last unit_free vec since next sample_at wait_reason wait_since inner_count "
                               "sm_next sm_live age_order age_count elig next_op")
 Cache = namedtuple("Cache", "tag lru ready dirty")
-MemSys = namedtuple("MemSys", "mem_u shared_u caches l2_bank_free dram_free mshr tag_free data_free alloc_start alloc_end rng")
+MemSys = namedtuple("MemSys", "mem_u shared_u caches l2_bank_free dram_free mshr tag_free data_free sched_loads "
+                               "alloc_start alloc_end rng")
 Counters = namedtuple("Counters", "ctr hist stall sched_stall mem_ctr mem_fctr gctr warp_ctr pc_ctr err loop loop_f")
 Scratch = namedtuple("Scratch", "lane_u lane_f seg sec word line mem_out scan_region scan_reason bank")
 

@@ -23,7 +23,7 @@ MEM_COUNTER_NAMES = ("l1_accesses", "l1_hits", "l1_misses", "ro_accesses", "ro_h
                      "l1_writebacks", "l1_evict_on_write", "hits_on_inflight_lines", "l1_tag_lookups",
                      "l1_data_wavefronts")
 MEM_FCOUNTER_NAMES = ("dram_busy_cycles", "l2_busy_cycles", "mshr_wait_cycles", "l1_tag_wait_cycles",
-                      "l1_stage_busy_cycles", "l1_data_busy_cycles", "l1_data_wait_cycles")
+                      "l1_stage_busy_cycles", "l1_data_busy_cycles", "l1_data_wait_cycles", "sched_load_delay_cycles")
 assert len(COUNTER_NAMES) == E.N_COUNTERS and len(WARP_STATE_NAMES) == E.N_WARP_STATES
 assert len(SCHED_STATE_NAMES) == E.N_SCHED_STATES and len(MEM_COUNTER_NAMES) == M.N_MEM_COUNTERS
 

@@ -446,6 +446,35 @@ def test_319_exact_l1_bank_conflicts():
         GTX590.with_(l1_bank_conflicts=True)
 
 
+def test_318_exact_scheduler_load_latency():
+    """l1_sched_load_latency: a load arrives that much later per load of its own scheduler in flight
+    beyond the first l1_sched_load_free (1), at most l1_sched_load_max. One scheduler, k warps each
+    loading one word twice (warm-up, timed): in each round the i-th load finds i in flight."""
+    from simt_sim.config import H100
+
+    def run(warps, **kw):
+        dev = Device(H100.with_(n_sm=1, n_schedulers=1, **kw))
+        src = dev.upload(np.zeros(64, np.uint32))
+        out = dev.malloc(8 * 32 * warps)
+        st = dev.launch(_tag_stage_kernel(0), 1, 32 * warps, {"src": src, "out": out})
+        t = dev.download(out, 2 * 32 * warps, np.int32).reshape(-1, 2)
+        return sorted((t[::32, 1] - t[::32, 0]).tolist()), st.memory["sched_load_delay_cycles"]
+
+    on = {"l1_sched_load_latency": 2.07, "l1_sched_load_max": 17.0}
+    assert run(2, **on) == run(2) and run(2, **on)[1] == 0.0  # 0 and 1 in flight: free
+    # 3 warps: the third load of each round finds 2 in flight, 2.07 later: 2 rounds x 2.07
+    assert run(3, **on)[1] == pytest.approx(2 * 2.07)
+    # 4 warps: 0 + 0 + 2.07 + 4.14 a round; capped at 3: 0 + 0 + 2.07 + 3
+    assert run(4, **on)[1] == pytest.approx(2 * (2.07 + 4.14))
+    assert run(4, l1_sched_load_latency=2.07, l1_sched_load_max=3.0)[1] == pytest.approx(2 * (2.07 + 3.0))
+    assert run(4)[1] == 0.0  # off (the presets)
+    # the latest timed load is later by at most its own delay: 44 -> 47 (3 warps), 47 -> 52 (4)
+    assert run(3)[0][-1] == 44 and run(3, **on)[0][-1] == 47
+    assert run(4)[0][-1] == 47 and run(4, **on)[0][-1] == 52
+    with pytest.raises(ConfigError, match="l1_sched_load_latency needs the L1 tag stage"):
+        GTX590.with_(l1_sched_load_latency=2.0)
+
+
 def test_317_exact_pipelined_l1_data_stage():
     """With l1_data_stage_pipelined the data stage has its own queue after the tag stage: a request's
     tag lookups hold the tag stage only, and a load waits in the data stage behind earlier data."""

@@ -255,3 +255,27 @@ def test_380_the_committed_wavefront_counts_are_the_engines():
     rec = _load("l1_wavefronts_simulated.json")["configs"]["sibenik/1/while_while"]
     now = B.simulate_wavefronts("sibenik", 1, "while_while")
     assert now == rec
+
+
+def test_381_the_l1_hit_latency_grows_with_a_schedulers_loads():
+    """measure-load-latency (l1_load_latency_measured_h200.json): a broadcast 4-B hit chased by W warps
+    per SM takes 46.6 cycles up to 8 warps, then 50.2 at 16, 53.8 at 24, 59.1 at 32, 63.1-63.5 at 40-48,
+    although the SM passes a request a cycle (64 warps: 0.97 per warp). measure-smsp-latency
+    (l1_smsp_latency_measured_h200.json): it is the scheduler's loads, not the SM's: 8 warps on one
+    scheduler take what 32 spread over four do (58.1 against 59.0), 4 on one what 16 spread do (50.0,
+    50.3), 8 spread 46.9. l1_sched_load_latency 2.07 (12.4 cycles over 6 loads in flight beyond the
+    first, 8 warps a scheduler) and at most 17 (the 40-48-warp plateau): the simulated chase rises
+    with it, off it stays flat; on the traversal kernels it moves the speed by 1-3% (not adopted)."""
+    gpu = _load("l1_load_latency_measured_h200.json")["results"]
+    g = {w: gpu[LB.data_key(4, 0xFFFFFFFF, w)]["cycles_per_load_median"] for w in LB.LOAD_WARPS}
+    assert max(g[w] for w in (1, 2, 4, 8)) - min(g[w] for w in (1, 2, 4, 8)) < 0.5
+    assert [round(g[w], 1) for w in (16, 24, 32, 40, 48)] == [50.2, 53.8, 59.1, 63.1, 63.5]
+    assert g[64] / 64 == pytest.approx(0.97, abs=0.01)
+    smsp = {k: v["cycles_per_load_median"] for k, v in _load("l1_smsp_latency_measured_h200.json")["results"].items()}
+    assert smsp["8 on one"] == pytest.approx(smsp["32 spread"], abs=1.0) and smsp["8 on one"] - smsp["8 spread"] > 10
+    assert smsp["4 on one scheduler"] == pytest.approx(smsp["16 spread"], abs=0.5)
+    assert smsp["16 on two"] == pytest.approx(smsp["8 on one"], abs=1.0)
+    on = {"l1_sched_load_latency": 2.07, "l1_sched_load_max": 17.0}
+    sim = {w: LB.simulate_data_one("H200", 4, 0xFFFFFFFF, w, **on)["cycles_per_load_median"] for w in (8, 32)}
+    off = LB.simulate_data_one("H200", 4, 0xFFFFFFFF, 32)["cycles_per_load_median"]
+    assert off - sim[8] < 2.5 and sim[32] - sim[8] == pytest.approx(g[32] - g[8], abs=3.0)

@@ -6,6 +6,7 @@ import json
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -279,3 +280,26 @@ def test_381_the_l1_hit_latency_grows_with_a_schedulers_loads():
     sim = {w: LB.simulate_data_one("H200", 4, 0xFFFFFFFF, w, **on)["cycles_per_load_median"] for w in (8, 32)}
     off = LB.simulate_data_one("H200", 4, 0xFFFFFFFF, 32)["cycles_per_load_median"]
     assert off - sim[8] < 2.5 and sim[32] - sim[8] == pytest.approx(g[32] - g[8], abs=3.0)
+
+
+def test_382_the_bank_model_on_all_84_at_8_sms():
+    """timing_simulated_8sm.json (the presets) and timing_simulated_8sm_banks.json (l1_bank_conflicts):
+    every configuration on 8 SMs with its share, validated. The bank model fits ncu's L1 throughput
+    better (median absolute difference 0.153 -> 0.079), ranks better (Pearson 0.960 -> 0.978, limiter
+    52 -> 54, same fastest 1 -> 2) and evens the generations out, all faster (queued medians, generation
+    1 / 2 / 3: +30.1 / +17.0 / +9.1% -> +28.0 / +27.9 / +37.1%)."""
+    import gpu_timing_correlation as G
+
+    m, n, q = _load("timing_measured.json"), _load("timing_ncu.json"), _load("timing_queued_h200.json")
+    out = {}
+    for name in ("timing_simulated_8sm.json", "timing_simulated_8sm_banks.json"):
+        sim = _load(name)
+        assert len(sim) == 84 and all(r["validated"] and r["n_sm"] == 8 for r in sim.values())
+        c = G.compare(m, n, sim, (8,), q)
+        s = c["summary"]
+        med = [float(np.median([r["speed_error_queued"] for r in c["rows"] if r["generation"] == g])) for g in (1, 2, 3)]
+        out[name] = (round(G.l1_stage_fit(n, sim, 8)["median_abs_diff"], 3), round(s["pearson_mrays"], 3),
+                     s["limiter_agree"], sum(v["same_fastest"] for v in s["ranking"].values()), [round(x, 3) for x in med])
+    assert _load("timing_simulated_8sm_banks.json")["sibenik/1/while_while@8"]["overrides"] == {"l1_bank_conflicts": True}
+    assert out == {"timing_simulated_8sm.json": (0.153, 0.96, 52, 1, [0.301, 0.17, 0.091]),
+                   "timing_simulated_8sm_banks.json": (0.079, 0.978, 54, 2, [0.28, 0.279, 0.371])}

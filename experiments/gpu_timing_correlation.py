@@ -967,7 +967,8 @@ def sim_metrics(stats_list, progs, orig_progs, n_rays_scaled) -> dict:
         / sum(s.cycles * cfg["n_sm"] * cfg["max_warps_per_sm"] for s in stats_list),
         # per scheduler cycle with a resident warp, as ncu's smsp__warps_active / (16 x smsp__cycles_active)
         "achieved_occupancy_active": sum(s.engine.get("resident_warp_cycles", 0) for s in stats_list)
-        / ((slots - sched.get("idle", 0)) * cfg["max_warps_per_sm"] / cfg["n_schedulers"]) if slots else 0.0,
+        / ((slots - sched.get("idle", 0)) * cfg["max_warps_per_sm"] / cfg["n_schedulers"])
+        if slots > sched.get("idle", 0) else 0.0,
         "l1_hit_rate": l1h / l1a if l1a else 0.0, "l2_hit_rate": mem("l2_hits") / mem("l2_accesses") if mem("l2_accesses") else 0.0,
         "global_load_sectors_per_request": g_sec / g_req if g_req else 0.0,
         "local_load_sectors_per_request": l_sec / l_req if l_req else 0.0,
@@ -1135,7 +1136,7 @@ def active_occupancy(sim: dict) -> float:
     schedulers' cycles, whose quotient is the same number (both count every scheduler every cycle)."""
     if "achieved_occupancy_active" in sim:
         return sim["achieved_occupancy_active"]
-    return sim["achieved_occupancy"] / sim["active_fraction"]
+    return sim["achieved_occupancy"] / sim["active_fraction"] if sim["active_fraction"] else 0.0
 
 
 def compare(measured: dict, ncu: dict, simulated: dict, n_sm=COMPARED_SMS, queued: dict | None = None) -> dict:

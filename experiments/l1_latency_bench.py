@@ -415,7 +415,7 @@ def resident_warps(regs_per_thread: int, threads_per_block: int, regs_per_sm: in
     """Warps of whole blocks that one SM holds at once by registers (Hopper: 64 K registers, allocated
     per warp in units of 256, at most 64 warps and 32 blocks): the warps whose contention a per-SM span
     measures."""
-    per_warp = -(-regs_per_thread * 32 // alloc_unit) * alloc_unit
+    per_warp = max(alloc_unit, -(-regs_per_thread * 32 // alloc_unit) * alloc_unit)
     warps_per_block = -(-threads_per_block // 32)
     blocks = min(regs_per_sm // (per_warp * warps_per_block), max_warps // warps_per_block, max_blocks)
     return blocks * warps_per_block

@@ -100,8 +100,8 @@ def measure(out_path: str, cubin: str, data_dir: str = "/tmp/gw") -> None:
             print(f"the counts' profile failed: {p2.stdout[-800:]} {p2.stderr[-800:]}", flush=True)
         for kernel, rec in parsed.items():
             res["configs"][f"{scene}/{gen}/{kernel}"] = rec
-            top = sorted(((v, m) for m, v in rec.items() if m.endswith("pct_of_peak_sustained_elapsed")
-                          and m != THROUGHPUT), reverse=True)[:4]
+            top = sorted(((v, m) for m, v in rec.items() if m.endswith(".avg.pct_of_peak_sustained_elapsed")
+                          and not m.startswith("l1tex__throughput.")), reverse=True)[:4]
             print(f"{scene}/{gen}/{kernel}: L1TEX {rec.get(THROUGHPUT, float('nan')):.1f}%; "
                   + ", ".join(f"{m} {v:.1f}" for v, m in top), flush=True)
         tmp = out_path + ".tmp"
@@ -170,8 +170,8 @@ def simulate(out_path: str) -> None:
 def table(path: str) -> str:
     """Per kernel the L1TEX units' percentages of peak (the breakdown), largest first."""
     res = json.loads(Path(path).read_text())
-    units = sorted({m for r in res["configs"].values() for m in r if m.endswith("pct_of_peak_sustained_elapsed")
-                    and m != THROUGHPUT})
+    units = sorted({m for r in res["configs"].values() for m in r if m.endswith(".avg.pct_of_peak_sustained_elapsed")
+                    and not m.startswith("l1tex__throughput.")})  # one row per unit: its average over the SMs
     out = ["| unit (% of peak) | " + " | ".join(res["configs"]) + " |", "|---|" + "---:|" * len(res["configs"])]
     out.append("| **L1TEX throughput** | " + " | ".join(f"**{r[THROUGHPUT]:.1f}**" for r in res["configs"].values()) + " |")
     key = lambda m: -max(r.get(m, 0.0) for r in res["configs"].values())  # noqa: E731

@@ -203,7 +203,7 @@ class GPUConfig:
     # loads in flight, not the SM's.
     l1_sched_load_latency: float = 0.0
     l1_sched_load_free: int = 1
-    l1_sched_load_max: float = 16.0
+    l1_sched_load_max: float = 17.0
     replays: bool = True  # every transaction after the first costs an issue slot (Fermi/Kepler)
     sector_bytes: int = 32
     # -- L2 (shared, banked by address) -------------------------------------------------------------------
@@ -415,7 +415,7 @@ H100 = GPUConfig(
     # ... and one stage with the tag stage, not a pipeline of two: in l1_latency_bench.py measure-mix
     # (results/h100/l1_mix_measured_h200.json) 32 warps per SM each chase a divergent 4-B chain over k lines
     # beside a broadcast 16-B chain, and a trip costs k + 4 cycles per warp (k = 4 / 8 / 16: 8.04 / 12.04 /
-    # 20.03; 8-B: k + 2), the sum of the two requests' max(lines, words), where two pipelined stages give
+    # 20.04; 8-B: k + 2), the sum of the two requests' max(lines, words), where two pipelined stages give
     # max(k + 1, 5) (5 / 9 / 17). The pipelined stage fitted ncu's L1TEX throughput better (0.030 against
     # 0.085 median absolute difference, docs/hardware_correlation.md "One L1 stage or two") but is not how
     # the L1 times these requests

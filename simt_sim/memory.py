@@ -309,7 +309,7 @@ def _set_error(err, code, pc, g, lane, addr, cycle, block, extra):
 
 # ---- one warp memory instruction ---------------------------------------------------------------------
 @inline_unit
-def memory_op(op, mod, d, a, b, c, imm, g, sm, q, mask, cycle, icfg, fcfg, ms, warps, scr, ctrs, stamp):
+def memory_op(op, mod, d, a, b, c, imm, g, sm, sched, mask, cycle, icfg, fcfg, ms, warps, scr, ctrs, stamp):
     """Execute a load/store/atomic for the lanes in mask and time it. Results in scr.mem_out =
     [completion time, transactions, sectors, replays (issue slots beyond the first)]; a fault is
     recorded in ctrs.err (the caller fills in the pc)."""
@@ -428,7 +428,7 @@ def memory_op(op, mod, d, a, b, c, imm, g, sm, q, mask, cycle, icfg, fcfg, ms, w
     if space == isa.SPACE_SHARED:
         _shared_timing(n_words, is_load, is_store, cycle, icfg, fcfg, scr, mem_ctr)
     else:
-        _global_timing(space, is_load, is_store, n_words, mask, nbytes, sm, q, cycle, icfg, fcfg, ms, scr, mem_ctr,
+        _global_timing(space, is_load, is_store, n_words, mask, nbytes, sm, sched, cycle, icfg, fcfg, ms, scr, mem_ctr,
                        mem_fctr, stamp)
     jitter = icfg[K.IC_JITTER_CYCLES]
     if jitter > 0:
@@ -608,7 +608,7 @@ def bank_wavefronts(word_buf, n_words, distinct_buf, bank_count):
 
 
 @inline_unit
-def _global_timing(space, is_load, is_store, n_words, mask, nbytes, sm, q, cycle, icfg, fcfg, ms, scr, mem_ctr,
+def _global_timing(space, is_load, is_store, n_words, mask, nbytes, sm, sched, cycle, icfg, fcfg, ms, scr, mem_ctr,
                    mem_fctr, stamp):
     """Global, local and read-only accesses: coalesce, then walk each transaction through the
     hierarchy (front level -> L2 -> DRAM); atomics are performed at L2."""
@@ -729,15 +729,15 @@ def _global_timing(space, is_load, is_store, n_words, mask, nbytes, sm, q, cycle
                 lanes = 128 // nbytes
                 lane_bits = (np.int64(1) << lanes) - 1
                 groups = 0
-                for q in range(32 // lanes):
-                    if (np.int64(mask) >> (q * lanes)) & lane_bits != 0:
+                for grp in range(32 // lanes):
+                    if (np.int64(mask) >> (grp * lanes)) & lane_bits != 0:
                         groups += 1
                 done += fcfg[K.FC_VEC_LAT] + (groups - 1) * fcfg[K.FC_GROUP_LAT]
         ms.tag_free[sm] = t_start + busy
         mem_fctr[MF_L1_STAGE_BUSY] += busy
         mem_ctr[MC_L1_TAG_LOOKUPS] += n_tag
         if is_load and fcfg[K.FC_SCHED_LOAD_LAT] > 0.0:
-            done = sched_load_delay(ms.sched_loads, sm * icfg[K.IC_N_SCHED] + q, cycle, done, fcfg, mem_fctr)
+            done = sched_load_delay(ms.sched_loads, sm * icfg[K.IC_N_SCHED] + sched, cycle, done, fcfg, mem_fctr)
     out[0] = done
 
 

@@ -471,6 +471,15 @@ def test_318_exact_scheduler_load_latency():
     # the latest timed load is later by at most its own delay: 44 -> 47 (3 warps), 47 -> 52 (4)
     assert run(3)[0][-1] == 44 and run(3, **on)[0][-1] == 47
     assert run(4)[0][-1] == 47 and run(4, **on)[0][-1] == 52
+    # the schedulers keep apart: the H100's four, 1 / 2 warps each with 4-, 8- and 16-B loads, wait for
+    # nothing; 3 each: the third warp of every scheduler finds 2 in flight at both loads (4 x 2 x 2.07)
+    for words in (1, 2, 4):
+        for warps, delay in ((4, 0.0), (8, 0.0), (12, 4 * 2 * 2.07)):
+            dev = Device(H100.with_(n_sm=1, **on))
+            st = dev.launch(_data_stage_kernel(words), 1, 32 * warps, {"src": dev.upload(np.zeros(64, np.uint32)),
+                                                                      "out": dev.malloc(8 * 32 * warps),
+                                                                      "lane_mask": 0xFFFFFFFF})
+            assert st.memory["sched_load_delay_cycles"] == pytest.approx(delay), (words, warps)
     with pytest.raises(ConfigError, match="l1_sched_load_latency needs the L1 tag stage"):
         GTX590.with_(l1_sched_load_latency=2.0)
 

@@ -277,14 +277,14 @@ def test_328_block_launch_analysis_and_simulator_side():
     assert 2.7 * (res["R24_spin20000"]["refill_gap_cycles_median"] - 52) / (129.0 * 1980) < 0.005
 
 
-def test_318_the_kernel_boundary_measured():
+def test_383_the_kernel_boundary_measured():
     """results/h100/block_boundary_measured_h200.json (`block_launch_bench.py measure-boundary`, the
     device machine's H200): n = 1..32 back-to-back launches of a kernel whose 64-thread blocks exit at
     once, queued behind a spin so that the host's launch latency is hidden. The span grows by 1.48 us
     per launch for one block, 1.81 for one block per SM (132), 2.72 for 1584 and 9.10 for 12288 (a
     traversal launch's grid), all with a 1.36-1.51 us intercept: a kernel boundary costs the GPU about
     1.5 us, and a launch's blocks start and exit at (9.10 - 1.48) us / 12287 blocks = 0.62 ns, 1.23
-    SM cycles, a block for the whole card (163 cycles per block and SM). The simulator models neither
+    SM cycles, a block for the whole card (162 cycles per block and SM). The simulator models neither
     (docs/hardware_correlation.md)."""
     import numpy as np
 

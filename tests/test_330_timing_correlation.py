@@ -155,7 +155,7 @@ def test_378_achieved_occupancy_as_ncu_counts_it(cmp):
     is ncu's. Sibenik/1/while_while: 0.552 / 0.821 = 0.672 against the GPU's 0.623; Conference/1: 0.244
     / 0.503 = 0.485 against 0.453. By that measure 63 of 66 are within 0.05 (22 over all cycles), the
     simulated higher by 0.033 (median): the GPU's blocks wait about 440 cycles for a freed slot and
-    start about 0.6 ns apart (test_318, test_328), the simulator's the cycle after."""
+    start about 0.6 ns apart (test_383, test_328), the simulator's the cycle after."""
     recs = _load("timing_simulated.json")
     r = recs["sibenik/1/while_while@132"]
     assert G.active_occupancy(r) == pytest.approx(r["achieved_occupancy"] / r["active_fraction"])

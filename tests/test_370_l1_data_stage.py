@@ -266,7 +266,8 @@ def test_381_the_l1_hit_latency_grows_with_a_schedulers_loads():
     scheduler take what 32 spread over four do (58.1 against 59.0), 4 on one what 16 spread do (50.0,
     50.3), 8 spread 46.9. l1_sched_load_latency 2.07 (12.4 cycles over 6 loads in flight beyond the
     first, 8 warps a scheduler) and at most 17 (the 40-48-warp plateau): the simulated chase rises
-    with it, off it stays flat; on the traversal kernels it moves the speed by 1-3% (not adopted)."""
+    with it, off it stays flat; on the traversal kernels it moves the speed by -1..+3% (-4..+8% beside the
+    bank model; not adopted)."""
     gpu = _load("l1_load_latency_measured_h200.json")["results"]
     g = {w: gpu[LB.data_key(4, 0xFFFFFFFF, w)]["cycles_per_load_median"] for w in LB.LOAD_WARPS}
     assert max(g[w] for w in (1, 2, 4, 8)) - min(g[w] for w in (1, 2, 4, 8)) < 0.5

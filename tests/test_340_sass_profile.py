@@ -586,3 +586,27 @@ def test_366_the_ports_ray_setup_and_triangle_pointer_reload_on_the_lone_warps()
     whole = {c: sum(r["cycles"] for r in v["gpu"]["regions"].values()) /
              sum(r["cycles"] for r in v["sim"]["regions"].values()) for c, v in lone["configs"].items()}
     assert min(whole.values()) == pytest.approx(1.035, abs=0.005) and max(whole.values()) == pytest.approx(1.083, abs=0.005)
+
+
+def test_384_the_compilers_stall_counts():
+    """results/h100/sass_control.json.gz (experiments/sass_control.py decode, from the device-built
+    cubin): every timed kernel's instructions with their control codes, matched to the committed
+    listing by address. nvcc waits 4 cycles after FFMA, FADD, FMNMX and LOP3 before an instruction that
+    reads their result (the H100 preset's alu_latency), 5-6 after the IMAD family, VIADD, SEL / FSEL and
+    LEA (the preset's mul_latency is 4), and 13 between an ISETP and the branch on its predicate."""
+    import sass_control as SC
+
+    res = SC.load(str(RESULTS / "sass_control.json.gz"))
+    listing = SC.sass_listing(__import__("gzip").open(RESULTS / "gpu_kernels_sass.txt.gz", "rt").read())
+    ww = res["kernels"]["while_while"]
+    assert len(ww) == len(listing["while_while"]) and [r["addr"] for r in ww] == sorted(listing["while_while"])
+    row = {r["addr"]: r for r in ww}
+    assert row[0x170]["sass"].startswith("ISETP.GT.U32.AND P0") and row[0x170]["stall"] == 13
+    assert row[0x180]["sass"] == "@P0 BRA 0x1d0"
+    # the loads set a write barrier that their consumers wait on (fixed-latency results set none)
+    assert row[0xd0]["sass"].startswith("LDG.E.128") and row[0xd0]["write_barrier"] != 7
+    dep = SC.dependent_stalls(res)
+    mode = {m: c.most_common(1)[0][0] for m, c in dep.items() if sum(c.values()) >= 20}
+    assert all(mode[m] == 4 for m in ("FFMA", "FADD.FTZ", "FMNMX", "LOP3.LUT"))
+    assert all(mode[m] in (5, 6) for m in ("IMAD.WIDE", "IMAD", "VIADD", "FSEL", "SEL", "LEA", "IMAD.IADD.U32"))
+    assert dep["FFMA"][4] == 320 and sum(dep["FFMA"].values()) == 344

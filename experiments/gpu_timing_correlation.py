@@ -227,6 +227,14 @@ def _prepare_data(data_dir: Path) -> dict:
     return info
 
 
+def resident_blocks(regs_per_thread: int, threads_per_block: int) -> int:
+    """Blocks one Hopper SM holds at once, as the occupancy calculator counts them: 64 K registers
+    allocated per warp in units of 256, at most 64 warps and 32 blocks."""
+    warps = -(-threads_per_block // 32)
+    per_warp = max(256, -(-regs_per_thread * 32 // 256) * 256)
+    return min(32, 64 // warps, 65536 // (per_warp * warps))
+
+
 class GPU:
     """The cubin's kernels on CuPy, one scene's BVH uploaded at a time."""
 
@@ -246,10 +254,8 @@ class GPU:
         return self.fn[name]
 
     def blocks_per_sm(self, name) -> int:
-        """Resident 64-thread blocks per SM (registers, warps, blocks), as the occupancy calculator."""
-        regs = self.f(name).num_regs
-        per_warp = -(-regs * 32 // 256) * 256
-        return min(32, 64 // (BLOCK // 32), 65536 // (per_warp * (BLOCK // 32)))
+        """Resident 64-thread blocks per SM of a kernel (resident_blocks)."""
+        return resident_blocks(self.f(name).num_regs, BLOCK)
 
     def upload_scene(self, d):
         cp = self.cp
@@ -980,6 +986,9 @@ def sim_metrics(stats_list, progs, orig_progs, n_rays_scaled) -> dict:
         "l1_tag_busy": max(mem("l1_stage_busy_cycles"), mem("l1_data_busy_cycles") if cfg.get("l1_data_stage_pipelined")
                            else 0.0) / (cycles * cfg["n_sm"]) if cycles else 0.0,
         "l1_tag_wait_cycles": mem("l1_tag_wait_cycles"),
+        # the L1's work as counted (ncu: l1tex__data_pipe_lsu_wavefronts; the tag lines; the stage's cycles)
+        "l1_data_wavefronts": int(mem("l1_data_wavefronts")), "l1_tag_lookups": int(mem("l1_tag_lookups")),
+        "l1_stage_busy_cycles": mem("l1_stage_busy_cycles"),
         "stall_groups": groups, "top_stalls": [[k, f] for f, k in top],
         "wall_s": sum(s.engine.get("wall_s", 0.0) for s in stats_list),
     }

@@ -410,15 +410,12 @@ def sm_shape(warps: int, n_sm: int) -> tuple[int, int]:
     return n_sm * 2, 16 * warps
 
 
-def resident_warps(regs_per_thread: int, threads_per_block: int, regs_per_sm: int = 65536,
-                   alloc_unit: int = 256, max_warps: int = 64, max_blocks: int = 32) -> int:
-    """Warps of whole blocks that one SM holds at once by registers (Hopper: 64 K registers, allocated
-    per warp in units of 256, at most 64 warps and 32 blocks): the warps whose contention a per-SM span
-    measures."""
-    per_warp = max(alloc_unit, -(-regs_per_thread * 32 // alloc_unit) * alloc_unit)
-    warps_per_block = -(-threads_per_block // 32)
-    blocks = min(regs_per_sm // (per_warp * warps_per_block), max_warps // warps_per_block, max_blocks)
-    return blocks * warps_per_block
+def resident_warps(regs_per_thread: int, threads_per_block: int) -> int:
+    """Warps of whole blocks that one SM holds at once (the occupancy calculator's rule,
+    gpu_timing_correlation.resident_blocks): the warps whose contention a per-SM span measures."""
+    import gpu_timing_correlation as G
+
+    return G.resident_blocks(regs_per_thread, threads_per_block) * -(-threads_per_block // 32)
 
 
 def sm_table_words(table: str, warps: int, lines: int) -> np.ndarray:
@@ -1073,6 +1070,15 @@ def table_data(measured_path: str, simulated_path: str) -> str:
                          for w in DATA_WIDTHS for mk in DATA_MASKS], DATA_WARPS)
 
 
+def _per_warp_cell(rec: dict | None, field: str, warps: int) -> str:
+    """A table cell: the record's cycles per warp; in parentheses where the SM did not hold the warps
+    side by side (not all resident, or its blocks' timed passes one after another), "-" where absent."""
+    if not rec:
+        return "-"
+    apart = rec.get("co_resident") is False or rec.get("timed_overlap_median", 1.0) < 0.5
+    return f"({rec[field] / warps:.2f})" if apart else f"{rec[field] / warps:.2f}"
+
+
 def table_mix(measured_path: str, *simulated_paths: str) -> str:
     """GPU against simulated cycles per loop trip of chase_mix, per warp, per kernel and chain A's lines:
     one simulated column per file (the one-stage and the pipelined data stage, as labelled in each)."""
@@ -1090,11 +1096,7 @@ def table_mix(measured_path: str, *simulated_paths: str) -> str:
                 k = mix_key(kernel, lines, w)
                 for rec in [m] + sims:
                     v = rec["results"].get(k)
-                    # a GPU record whose blocks ran their timed passes one after another is no
-                    # measurement of w warps side by side
-                    apart = v is not None and (v.get("co_resident") is False or v.get("timed_overlap_median", 1.0) < 0.5)
-                    cells.append("-" if not v else f"({v['cycles_per_trip_median'] / w:.2f})" if apart
-                                 else f"{v['cycles_per_trip_median'] / w:.2f}")
+                    cells.append(_per_warp_cell(v, "cycles_per_trip_median", w))
             out.append(f"| {what} | {lines if mode != 'b' else '-'} | " + " | ".join(cells) + " |")
     return "\n".join(out)
 
@@ -1126,8 +1128,7 @@ def table_bank(measured_path: str, *simulated_paths: str) -> str:
                     k = bank_key(width, lines, stride, w)
                     for rec in [m] + sims:
                         v = rec["results"].get(k)
-                        cells.append("-" if not v else f"({v['cycles_per_load_median'] / w:.2f})"
-                                     if v.get("co_resident") is False else f"{v['cycles_per_load_median'] / w:.2f}")
+                        cells.append(_per_warp_cell(v, "cycles_per_load_median", w))
                 out.append(f"| {width} B | {lines} | {stride} | {bank_words(width, lines, stride)} | "
                            + " | ".join(cells) + " |")
     return "\n".join(out)
@@ -1253,22 +1254,11 @@ def table(measured_path: str, simulated_path: str) -> str:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = ap.add_subparsers(dest="cmd", required=True)
-    p = sub.add_parser("measure")
-    p.add_argument("out")
-    p = sub.add_parser("measure-sm")
-    p.add_argument("out")
-    p = sub.add_parser("measure-data")
-    p.add_argument("out")
-    p = sub.add_parser("measure-smsp-latency")
-    p.add_argument("out")
-    p = sub.add_parser("measure-load-latency")
-    p.add_argument("out")
-    p = sub.add_parser("measure-bank")
-    p.add_argument("out")
-    p = sub.add_parser("measure-mix-sync")
-    p.add_argument("out")
-    p = sub.add_parser("measure-mix")
-    p.add_argument("out")
+    measures = {"measure": measure, "measure-sm": measure_sm, "measure-data": measure_data,
+                "measure-smsp-latency": measure_smsp_latency, "measure-load-latency": measure_load_latency,
+                "measure-bank": measure_bank, "measure-mix-sync": measure_mix_sync, "measure-mix": measure_mix}
+    for name in measures:  # the device-side runs: each writes one JSON file
+        sub.add_parser(name).add_argument("out")
     for name in ("simulate-sm", "table-sm", "simulate-data", "table-data", "simulate-mix"):
         p = sub.add_parser(name)
         p.add_argument("measured")
@@ -1277,17 +1267,15 @@ def main(argv=None) -> int:
             p.add_argument("--preset")
     sub.choices["simulate-mix"].add_argument("--pipelined", action="store_true",
                                              help="with l1_data_stage_pipelined (recorded in the file)")
-    p = sub.add_parser("table-mix")
-    p.add_argument("measured")
-    p.add_argument("simulated", nargs="+")
     p = sub.add_parser("simulate-bank")
     p.add_argument("measured")
     p.add_argument("out")
     p.add_argument("--preset")
     p.add_argument("--banks", action="store_true", help="with l1_bank_conflicts (recorded in the file)")
-    p = sub.add_parser("table-bank")
-    p.add_argument("measured")
-    p.add_argument("simulated", nargs="+")
+    for name in ("table-mix", "table-bank"):  # one simulated column per file
+        p = sub.add_parser(name)
+        p.add_argument("measured")
+        p.add_argument("simulated", nargs="+")
     p = sub.add_parser("simulate")
     p.add_argument("measured")
     p.add_argument("out")
@@ -1297,22 +1285,8 @@ def main(argv=None) -> int:
     p.add_argument("simulated")
     sub.add_parser("docs", help="rewrite the data-stage and occupancy tables of docs/hardware_correlation.md")
     a = ap.parse_args(argv)
-    if a.cmd == "measure":
-        measure(a.out)
-    elif a.cmd == "measure-sm":
-        measure_sm(a.out)
-    elif a.cmd == "measure-data":
-        measure_data(a.out)
-    elif a.cmd == "measure-smsp-latency":
-        measure_smsp_latency(a.out)
-    elif a.cmd == "measure-load-latency":
-        measure_load_latency(a.out)
-    elif a.cmd == "measure-bank":
-        measure_bank(a.out)
-    elif a.cmd == "measure-mix-sync":
-        measure_mix_sync(a.out)
-    elif a.cmd == "measure-mix":
-        measure_mix(a.out)
+    if a.cmd in measures:
+        measures[a.cmd](a.out)
     elif a.cmd == "simulate-sm":
         simulate_sm(a.measured, a.out, a.preset)
     elif a.cmd == "table-sm":

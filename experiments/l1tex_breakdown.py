@@ -121,34 +121,19 @@ SIM_SMS = 8
 
 
 def simulate_wavefronts(scene: str, gen: int, kernel: str, n_sm: int = SIM_SMS) -> dict:
-    """One depth-first configuration on n_sm SMs (its share of the rays), hits checked: the engine's
-    L1 counts scaled to the card's 132 SMs."""
-    from types import SimpleNamespace
-
+    """One depth-first configuration on n_sm SMs with its share of the rays, as the full-occupancy
+    comparison simulates it (gpu_timing_correlation.simulate_one: hits checked): the engine's L1 counts,
+    and them scaled to the card's SMs."""
     import gpu_timing_correlation as G
-    from traversal_programs import depth_first as DF
-    from traversal_programs.study import check_hits, prepare
 
-    meas = json.loads((HERE.parent / "results" / "h100" / "timing_measured.json").read_text())
-    work = prepare(scene, G.WIDTH, G.HEIGHT, 1, 1)
-    rays = work.rays(0, gen)
-    idx = G.ray_subset(rays.n_rays, n_sm, meas["sm_count"])
-    orig = DF.build_kernel(kernel, two_operand_minmax=G.TWO_OPERAND_MINMAX, port_schedule=G.PORT_SCHEDULE,
-                           port_triangle_test=G.PORT_TRIANGLE_TEST, port_ray_setup=G.PORT_RAY_SETUP,
-                           port_tris_reload=G.PORT_TRIS_RELOAD)
-    prog = G._relabel_memory(orig)
-    cfg = G.scaled_preset("H100", n_sm, meas["blocks_per_sm"][kernel], orig.n_regs)
-    dev = G.warm_device(cfg)
-    run = DF.trace(dev, kernel, work.bvh, rays.rays[idx], scene_addrs=DF.upload_scene(dev, work.bvh), program=prog)
-    ref = rays.reference
-    check_hits(run, SimpleNamespace(reference=SimpleNamespace(tri=ref.tri[idx], t=ref.t[idx])), f"{scene}/{gen}/{kernel}")
-    scale = meas["sm_count"] / n_sm
-    m = run.stats.memory
-    return {"n_sm": n_sm, "rays": int(len(idx)), "validated": True, "cycles": int(run.stats.cycles),
-            "l1_data_wavefronts": int(m["l1_data_wavefronts"]), "l1_tag_lookups": int(m["l1_tag_lookups"]),
-            "l1_stage_busy_cycles": float(m["l1_stage_busy_cycles"]),
-            "wavefronts_card": m["l1_data_wavefronts"] * scale, "lines_card": m["l1_tag_lookups"] * scale,
-            "stage_busy_card": m["l1_stage_busy_cycles"] * scale}
+    measured = HERE.parent / "results" / "h100" / "timing_measured.json"
+    _, rec = G.simulate_one((scene, gen, kernel, n_sm, str(measured), {}))
+    scale = rec["full_sms"] / n_sm
+    return {"n_sm": n_sm, "rays": rec["rays"], "validated": rec["validated"], "cycles": int(rec["cycles"]),
+            "l1_data_wavefronts": rec["l1_data_wavefronts"], "l1_tag_lookups": rec["l1_tag_lookups"],
+            "l1_stage_busy_cycles": rec["l1_stage_busy_cycles"],
+            "wavefronts_card": rec["l1_data_wavefronts"] * scale, "lines_card": rec["l1_tag_lookups"] * scale,
+            "stage_busy_card": rec["l1_stage_busy_cycles"] * scale}
 
 
 def ncu_wavefronts(ncu_rec: dict, n_sm: int = 132) -> float:

@@ -68,7 +68,7 @@ class Device:
                  memory_jitter_seed: int | None = None, memory_jitter_cycles: int = 256,
                  wall_clock_budget_s: float | None = None, pause_visits: int = 1 << 18):
         """state_sample_interval: warp states (stall reasons) are sampled every this many cycles
-        per scheduler (and at every scheduler visit that issues nothing), like ncu's warp-state
+        per scheduler, on a grid (a stalled scheduler is woken for its sample), like ncu's warp-state
         sampling; 1 samples at every visit (slower, closest to per-cycle counting).
         check_allocations: every global/read-only access must lie inside one allocation (like
         compute-sanitizer's memcheck; off: only the heap bounds are checked).

@@ -1086,13 +1086,13 @@ def simulate(prog, icfg, fcfg, warps, blocks, sch, ms, ctrs, scr):
                     q_sample_at[q] = cycle + sample_interval
                 best, best_k, any_active, closest, next_ev, n_scan = select_warp(
                     q, sm, s, cycle, sample, timing, prog, icfg, warps, sch, ms, scr)
-                if timing and (sample or (best < 0 and n_scan > 0)):
-                    # a visit that issues nothing has scanned every warp anyway: it always records a
-                    # sample, so stalls are not under-sampled relative to issue cycles
-                    if not sample:
-                        flush_samples(q, cycle, sch, stall)
-                        q_sample_at[q] = cycle + sample_interval
-                        sample = True
+                if timing and not sample and best < 0 and n_scan > 0 and next_ev >= INF_CYCLE:
+                    # nothing of this scheduler changes before an SM-wide wake (which resamples):
+                    # this scan is its warps' state until then
+                    flush_samples(q, cycle, sch, stall)
+                    q_sample_at[q] = cycle + sample_interval
+                    sample = True
+                if sample:
                     for e in range(n_scan):
                         vec[q, scan_region[e], scan_reason[e]] += 1
                 if best < 0:
@@ -1103,7 +1103,10 @@ def simulate(prog, icfg, fcfg, warps, blocks, sch, ms, ctrs, scr):
                     else:
                         sch.wait_reason[q] = closest
                     sch.wait_since[q] = cycle
-                    q_next[q] = next_ev
+                    # a stalled scheduler is woken for its next sample too: samples fall on a grid of
+                    # sample_interval cycles whatever the schedulers do, so that no state is over-weighted
+                    # (sampling at the visits that issue nothing over-weighted stalls ~10x against issue)
+                    q_next[q] = min(next_ev, q_sample_at[q]) if timing and next_ev < INF_CYCLE else next_ev
                     continue
                 # ---------------- issue (and maybe dual-issue) from warp `best` ----------------
                 g = best

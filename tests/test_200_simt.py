@@ -489,6 +489,31 @@ def test_223_warp_state_samples_cover_resident_warp_cycles(interval):
     assert sum(st.scheduler_states.values()) == pytest.approx(2 * 2 * st.cycles, abs=4)
 
 
+def test_225_grid_samples_agree_with_sampling_every_visit():
+    # samples fall on a grid of state_sample_interval cycles (a stalled scheduler is woken for
+    # them), so the breakdown at 16 is the breakdown at 1 up to sampling error. Sampling at every
+    # visit that issued nothing (the rule before) over-weighted stalls: `selected` was 0.1% at 16
+    # against 2.0% at 1 on this launch's predecessor. Here (bench kernel, GTX680 on 2 SMs, 32 x 256):
+    # selected 3.6%, memory 73.9%, scoreboard 21.3% at interval 1
+    from simt_sim.bench import bench_kernel
+    from simt_sim.config import preset
+    shares = {}
+    for interval in (1, 16):
+        dev = Device(preset("GTX680").with_(n_sm=2), state_sample_interval=interval)
+        table = dev.upload(np.arange(1 << 16, dtype=np.uint32) * np.uint32(2654435761))
+        out = dev.malloc(4 * 32 * 256)
+        st = dev.launch(bench_kernel(False), 32, 256, {"table": table, "out": out, "mask": (1 << 16) - 1})
+        tot = {}
+        for per_region in st.warp_states.values():
+            for k, v in per_region.items():
+                tot[k] = tot.get(k, 0) + v
+        shares[interval] = {k: v / sum(tot.values()) for k, v in tot.items()}
+    assert shares[1]["selected"] == pytest.approx(0.036, abs=0.0005)
+    assert shares[1]["memory"] == pytest.approx(0.739, abs=0.0005)
+    for k, v in shares[1].items():
+        assert shares[16][k] == pytest.approx(v, abs=0.003), k
+
+
 def test_224_every_policy_gives_the_same_architectural_results():
     # scheduling changes timing, never results: LRR, GTO and two-level (active set of 2 warps)
     prog = _mixed_kernel()

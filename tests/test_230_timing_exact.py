@@ -181,7 +181,8 @@ def test_2309_no_progress_watchdog_names_the_kernel_and_dumps_warps():
     # DRAM on the core clock with a 100000-cycle latency, no_progress_cycles 1000. ldparam src (0),
     # ldparam out (1), ld (18: src is ready after alu_latency 18; L1 bypassed: one 32-B sector, DRAM
     # service 32 B / 32 B per cycle = 1) completes at 18 + 1 + 100000 + 310 = 100329. Nothing can
-    # issue before: the clock skips from 18 to 100329, 100311 cycles without an issue > 1000
+    # issue before; the stalled scheduler is still woken for its warp-state samples, every 16 cycles
+    # from cycle 0, and the first of them more than 1000 cycles after the last issue (18) is 1024
     b = KernelBuilder("stall")
     src, out = b.param("src"), b.param("out")
     b.st("global", out, b.ld("global", src))
@@ -189,7 +190,7 @@ def test_2309_no_progress_watchdog_names_the_kernel_and_dumps_warps():
     with pytest.raises(SimulationError) as e:
         launch(b.build(), config=cfg, out_words=1, inputs={"src": np.arange(8, dtype=np.int32)})
     assert str(e.value) == (
-        "kernel 'stall': watchdog: no instruction issued for no_progress_cycles at cycle 100329\n"
+        "kernel 'stall': watchdog: no instruction issued for no_progress_cycles at cycle 1024\n"
         "warp dump (slot: block, pc, active mask, waiting on):\n"
         "  warp 0: block 0, pc 3, mask 0xffffffff, ready at cycle 100329 (memory)")
 

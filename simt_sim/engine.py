@@ -63,9 +63,12 @@ assert (_M.E_ADDR_RANGE, _M.E_MISALIGNED, _M.E_SHARED_RANGE, _M.E_LOCAL_RANGE, _
 RUN_DONE, RUN_PAUSED, RUN_ERROR = 0, 1, 2
 
 W_FREE, W_ACTIVE, W_BARRIER = 0, 1, 2
-# Scheds.next_op: a warp's next instruction's unit (low bits) and whether it is a load that can miss
-NEXT_OP_UNIT_MASK, NEXT_OP_CAN_MISS = 15, 16
-assert len(isa.UNIT_NAMES) <= NEXT_OP_UNIT_MASK + 1
+# Scheds.next_op: a warp's next instruction's unit (low bits), whether it is a load that can miss, whether
+# the warp waits on memory (Warps.wait), its state (W_*; 0 for a free slot) and its next instruction's region:
+# everything a scan needs of the warp, in one row per scheduler
+NEXT_OP_UNIT_MASK, NEXT_OP_CAN_MISS, NEXT_OP_WAIT_MEM, NEXT_OP_STATE_SHIFT, NEXT_OP_REGION_SHIFT = 15, 16, 32, 6, 8
+NEXT_OP_STATE_MASK = 3 << NEXT_OP_STATE_SHIFT
+assert len(isa.UNIT_NAMES) <= NEXT_OP_UNIT_MASK + 1 and W_BARRIER <= 3
 INF_CYCLE = np.int64(1) << 62
 FULL = np.uint32(0xFFFFFFFF)
 # which blocked warp explains an idle scheduler: replays, then unit, MSHR, scoreboard, memory, barrier
@@ -102,7 +105,7 @@ def launch_block(sm, j, ctaid, cycle, prog, icfg, warps, blocks, sch, gctr, age_
         sch.age_order[q, sch.age_count[q]] = (j * WPB + k) // NS
         sch.age_count[q] += 1
         sch.elig[q, (j * WPB + k) // NS] = cycle
-        sch.next_op[q, (j * WPB + k) // NS] = next_op_code(0, prog)
+        sch.next_op[q, (j * WPB + k) // NS] = next_op_code(0, prog, W_ACTIVE, 0)
         warps.state[g] = W_ACTIVE
         warps.block[g] = bslot
         warps.age[g] = age_counter + k
@@ -142,6 +145,9 @@ def release_barrier(sm, bslot, cycle, icfg, fcfg, warps, blocks, sch):
             warps.state[base + k2] = W_ACTIVE
             warps.ready[base + k2] = max(warps.ready[base + k2], cycle + np.int64(fcfg[K.FC_BAR_LAT]))
             sch.elig[sm * NS + (local + k2) % NS, (local + k2) // NS] = warps.ready[base + k2]
+            op = sch.next_op[sm * NS + (local + k2) % NS, (local + k2) // NS]
+            sch.next_op[sm * NS + (local + k2) % NS, (local + k2) // NS] = \
+                (op & ~NEXT_OP_STATE_MASK) | (W_ACTIVE << NEXT_OP_STATE_SHIFT)
     wake_sm(sm, cycle, icfg[K.IC_N_SCHED], sch)
 
 
@@ -192,10 +198,13 @@ def mshr_full(ms, sch, sm, cycle):
 
 
 @inline_unit
-def next_op_code(pc, prog):
-    """What the fast selections need of a warp's next instruction (Scheds.next_op): its unit,
-    and whether it is a load that can miss (bit 4)."""
-    return prog.op_unit[pc] | (NEXT_OP_CAN_MISS if prog.can_miss[pc] != 0 else 0)
+def next_op_code(pc, prog, state, wait_mem):
+    """What the selections need of a warp whose next instruction is at pc (Scheds.next_op): the
+    instruction's unit, whether it is a load that can miss, whether the warp waits on memory, its
+    state and the instruction's region."""
+    return prog.op_unit[pc] | (NEXT_OP_CAN_MISS if prog.can_miss[pc] != 0 else 0) | \
+        (NEXT_OP_WAIT_MEM if wait_mem != 0 else 0) | (np.int64(state) << NEXT_OP_STATE_SHIFT) | \
+        (np.int64(prog.region[pc]) << NEXT_OP_REGION_SHIFT)
 
 
 @inline_unit
@@ -232,16 +241,8 @@ def select_warp(q, sm, s, cycle, sample, timing, prog, icfg, warps, sch, ms, scr
     n_ws = W // NS
     policy = icfg[K.IC_POLICY]
     two_level_k = icfg[K.IC_TWO_LEVEL_ACTIVE]
-    w_state = warps.state
-    w_ready = warps.ready
-    w_wait = warps.wait
     w_inner = warps.inner
     w_age = warps.age
-    st_pc = warps.st_pc
-    st_top = warps.st_top
-    op_unit = prog.op_unit
-    can_miss = prog.can_miss
-    pc_region = prog.region
     unit_free = sch.unit_free
     inner_count = sch.inner_count
     elig = sch.elig
@@ -287,12 +288,11 @@ def select_warp(q, sm, s, cycle, sample, timing, prog, icfg, warps, sch, ms, scr
             k += 1
             if k >= n_ws:
                 k = 0
-            g = sm * W + s + k * NS
-            if w_state[g] == W_FREE:
+            if (next_op[q, k] >> NEXT_OP_STATE_SHIFT) & 3 == W_FREE:
                 continue
             any_active = True
             if issuable_now(q, k, sm, s, cycle, timing, elig, next_op, unit_free, ms, sch):
-                return g, k, True, closest, next_ev, 0
+                return sm * W + s + k * NS, k, True, closest, next_ev, 0
         any_active = False
         best_key = INF_CYCLE
     k = start_k - 1
@@ -301,29 +301,32 @@ def select_warp(q, sm, s, cycle, sample, timing, prog, icfg, warps, sch, ms, scr
         k += 1  # round-robin order starting after the last issued warp
         if k >= n_ws:
             k = 0
-        g = sm * W + s + k * NS
-        state = w_state[g]
+        # the scheduler's mirror rows say everything the scan needs of warp k (its own state line, stack
+        # and program entries are far apart in the host's memory)
+        op = next_op[q, k]
+        state = (op >> NEXT_OP_STATE_SHIFT) & 3
         if state == W_FREE:
             continue
         any_active = True
+        g = sm * W + s + k * NS
         if policy == POLICY_TWO_LEVEL and w_inner[g] == 0 and inner_count[sm, s] < two_level_k \
                 and state == W_ACTIVE:
             w_inner[g] = 1  # join the two-level scheduler's active set
             inner_count[sm, s] += 1
-        pc = st_pc[g, st_top[g] - 1]
+        ready = elig[q, k]  # the warp's ready time while it is active
         if state == W_BARRIER:
             reason = WS_BARRIER
-        elif w_ready[g] > cycle:
-            reason = WS_MEMORY if w_wait[g] != 0 else WS_SCOREBOARD
-            next_ev = min(next_ev, w_ready[g])
+        elif ready > cycle:
+            reason = WS_MEMORY if op & NEXT_OP_WAIT_MEM != 0 else WS_SCOREBOARD
+            next_ev = min(next_ev, ready)
         elif sched_blocked:
             reason = WS_REPLAY
         else:
-            u = op_unit[pc]
+            u = op & NEXT_OP_UNIT_MASK
             if unit_free[sm, s, u] >= cycle + 1:
                 reason = WS_UNIT_BUSY
                 next_ev = min(next_ev, np.int64(np.floor(unit_free[sm, s, u])))
-            elif timing and can_miss[pc] != 0 and mshr_full(ms, sch, sm, cycle):
+            elif timing and op & NEXT_OP_CAN_MISS != 0 and mshr_full(ms, sch, sm, cycle):
                 reason = WS_MSHR
                 next_ev = min(next_ev, np.int64(np.ceil(mshr_next_free(ms.mshr, sm))))
             elif policy == POLICY_TWO_LEVEL and w_inner[g] == 0:
@@ -335,7 +338,7 @@ def select_warp(q, sm, s, cycle, sample, timing, prog, icfg, warps, sch, ms, scr
                     best_key = key
                     best = g
                     best_k = k
-        scan_region[n_scan] = pc_region[pc]
+        scan_region[n_scan] = op >> NEXT_OP_REGION_SHIFT
         scan_reason[n_scan] = reason
         n_scan += 1
         if reason != WS_NOT_SELECTED and STATE_PRIORITY[reason] < STATE_PRIORITY[closest]:
@@ -987,6 +990,7 @@ def retire_warp(g, sm, q, cycle, prog, icfg, warps, blocks, sch, ctrs, loop):
     warps.state[g] = W_FREE
     k_free = (g - sm * icfg[K.IC_MAX_WARPS]) // icfg[K.IC_N_SCHED]  # its index within scheduler q
     sch.elig[q, k_free] = INF_CYCLE
+    sch.next_op[q, k_free] = 0  # a free slot (W_FREE)
     n_order = sch.age_count[q]
     i = 0
     while sch.age_order[q, i] != k_free:
@@ -1147,7 +1151,7 @@ def simulate(prog, icfg, fcfg, warps, blocks, sch, ms, ctrs, scr):
                         warps.ready[g] = max(t_dep, earliest)
                     warps.wait[g] = wait_mem
                     sch.elig[q, best_k] = warps.ready[g] if w_state[g] == W_ACTIVE else INF_CYCLE
-                    sch.next_op[q, best_k] = next_op_code(npc, prog)
+                    sch.next_op[q, best_k] = next_op_code(npc, prog, w_state[g], wait_mem)
                     if w_state[g] != W_ACTIVE:
                         break
                     # dual issue: a second independent, non-control instruction in the same issue

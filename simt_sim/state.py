@@ -9,10 +9,11 @@ Records (one field = one array; shapes in the comments):
   Scheds    per scheduler (n_sm * n_schedulers) and per SM: issue-slot state and sampling state;
             age_order[q, :age_count[q]] lists scheduler q's resident warps (index within the
             scheduler) oldest first, so that GTO's selection stops at the first eligible one;
-            elig[q, k] / next_op[q, k] mirror warp k of scheduler q for the fast selections (the cycle
-            from which it may issue: its ready time while active, never otherwise; its next
-            instruction's unit | can_miss << 4), so that a walk reads one row per scheduler instead
-            of each warp's state, stack and program entry
+            elig[q, k] / next_op[q, k] mirror warp k of scheduler q for the selections and the scans
+            (the cycle from which it may issue: its ready time while active, never otherwise; its next
+            instruction's unit | can_miss << 4 | waits on memory << 5 | its state << 6 | the
+            instruction's region << 8: engine.next_op_code), so that a walk or a full scan reads two rows
+            per scheduler instead of each warp's state, stack and program entry
   Cache     one cache level: (instances, sets, ways) tag / lru / ready / dirty
   MemSys    device memory, shared memory, the cache levels (a tuple of Cache, indexed by level id),
             L2 bank and DRAM channel free times, MSHRs, each SM's L1 tag-stage free time, the

@@ -1483,13 +1483,16 @@ def batch_phase_markdown(rows: list[dict]) -> str:
 
 
 def report_markdown(measured: dict, ncu: dict, simulated: dict, n_sm=COMPARED_SMS, before: dict | None = None,
-                    previous: dict | None = None, queued: dict | None = None, ports: dict | None = None) -> str:
+                    previous: dict | None = None, queued: dict | None = None, ports: dict | None = None,
+                    warp_states: dict | None = None) -> str:
     """The generated block of docs/hardware_correlation.md: targets, rankings, the side-by-side
     table and the whole card against 8 SMs, all from the committed JSON; with `before` (the records
     from before the port's step order and the measured costs were adopted), the change per group;
     with `previous` (the records from before the port's ray setup and triangle-pointer reload), that
     change per group; with `queued` (measure-queued), the speed without the launch latency; with `ports`
-    (the records from before the L1 data stage), that change."""
+    (the records from before the L1 data stage), that change; with `warp_states` (whole-card records
+    whose warp states were sampled on the grid, timing_simulated_warp_states.json), the stall table's
+    simulated side from them."""
     cmp = compare(measured, ncu, simulated, n_sm, queued)
     s = cmp["summary"]
     rows = [r for r in cmp["rows"] if "speed_error_per_instruction" in r]
@@ -1579,17 +1582,27 @@ def report_markdown(measured: dict, ncu: dict, simulated: dict, n_sm=COMPARED_SM
                 f"{float(np.median([r['speed_error_per_instruction'] for r in d_rows])):+.0%})."]
     out += ["", table(cmp), "",
             "Warp stall reasons, share of warp cycles (GPU: ncu `smsp__warps_issue_stalled_*`, grouped as in "
-            "docs/metrics.md; simulator: sampled warp states), while-while and dynamic fetch 50%:", "",
+            "docs/metrics.md; simulator: warp states sampled every 16 cycles"
+            + (", from `timing_simulated_warp_states.json`, the same configurations rerun after the samples were put "
+               "on a grid (2026-12-24: same cycles; the records of `timing_simulated.json` were sampled at every "
+               "visit that issued nothing too, which over-weighted stalls; old shares in parentheses)"
+               if warp_states else "") + "), while-while and dynamic fetch 50%:", "",
             "| configuration | GPU top three | memory GPU / sim | scoreboard | unit busy | not selected | selected |",
             "|---|---|---:|---:|---:|---:|---:|"]
     for r in cmp["rows"]:
         if r["kernel"] not in ("while_while", "dynamic_fetch_50") or "stall_groups" not in r["measured"]:
             continue
         mg, sg = r["measured"]["stall_groups"], r["simulated"]["stall_groups"]
+        grid = (warp_states or {}).get(f"{r['config']}@{r.get('sim_n_sm', 0)}")
         top = ", ".join(f"{k} {v:.2f}" for k, v in r["measured"]["top_stalls"])
-        out.append(f"| {r['config']} | {top} | " + " | ".join(f"{mg.get(g, 0):.2f} / {sg.get(g, 0):.2f}" for g in
-                                                             ("memory", "scoreboard", "unit_busy", "not_selected",
-                                                              "selected")) + " |")
+        groups = ("memory", "scoreboard", "unit_busy", "not_selected", "selected")
+        if grid is None:
+            out.append(f"| {r['config']} | {top} | " + " | ".join(f"{mg.get(g, 0):.2f} / {sg.get(g, 0):.2f}"
+                                                                 for g in groups) + " |")
+        else:
+            gg = grid["stall_groups"]
+            out.append(f"| {r['config']} | {top} | " + " | ".join(
+                f"{mg.get(g, 0):.2f} / {gg.get(g, 0):.2f} ({sg.get(g, 0):.2f})" for g in groups) + " |")
     pairs = [(b, simulated[f"{b}@{SIMULATED_SMS}"], simulated[f"{b}@{full}"]) for b in
              (key(*c) for c in configs()) if f"{b}@{SIMULATED_SMS}" in simulated and f"{b}@{full}" in simulated]
     if pairs:
@@ -1698,7 +1711,8 @@ def main(argv=None) -> int:
         block = report_markdown(load("timing_measured.json"), load("timing_ncu.json"), load("timing_simulated.json"),
                                 before=load("timing_simulated_study_step.json"),
                                 previous=load("timing_simulated_port_test.json"),
-                                queued=load("timing_queued_h200.json"), ports=load("timing_simulated_ports.json"))
+                                queued=load("timing_queued_h200.json"), ports=load("timing_simulated_ports.json"),
+                                warp_states=load("timing_simulated_warp_states.json"))
         doc = ROOT / "docs" / "hardware_correlation.md"
         write_doc_block(doc, DOC_BEGIN, DOC_END, block)
         write_doc_block(doc, PHASE_DOC_BEGIN, PHASE_DOC_END,

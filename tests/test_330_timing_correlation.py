@@ -274,7 +274,8 @@ def test_336_docs_block_is_up_to_date():
     expected = G.report_markdown(_load("timing_measured.json"), _load("timing_ncu.json"),
                                  _load("timing_simulated.json"), before=_load("timing_simulated_study_step.json"),
                                  previous=_load("timing_simulated_port_test.json"),
-                                 queued=_load("timing_queued_h200.json"), ports=_load("timing_simulated_ports.json"))
+                                 queued=_load("timing_queued_h200.json"), ports=_load("timing_simulated_ports.json"),
+                                 warp_states=_load("timing_simulated_warp_states.json"))
     assert G.doc_block(text, G.DOC_BEGIN, G.DOC_END).strip() == expected.strip()
 
 

@@ -610,3 +610,38 @@ def test_384_the_compilers_stall_counts():
     assert all(mode[m] == 4 for m in ("FFMA", "FADD.FTZ", "FMNMX", "LOP3.LUT"))
     assert all(mode[m] in (5, 6) for m in ("IMAD.WIDE", "IMAD", "VIADD", "FSEL", "SEL", "LEA", "IMAD.IADD.U32"))
     assert dep["FFMA"][4] == 320 and sum(dep["FFMA"].values()) == 344
+
+
+def test_385_grid_samples_on_the_whole_card_and_the_lone_warp():
+    """timing_simulated_warp_states.json: while-while and dynamic fetch 50% on the whole card rerun after
+    the warp-state samples were put on a grid (2026-12-24). Cycles and instruction counts are those of
+    timing_simulated.json (sampling changes no timing); the `selected` share is now each warp's issue
+    rate: issued scheduler-cycles / resident warp-cycles (sibenik/1/while_while 81.26 M issue slots over
+    about 1.1 G warp-cycles, 0.07), where the old rule gave 0.01 against ncu's 0.07. On primary rays
+    the simulated `unit_busy` share falls from 0.50 to 0.13 (ncu's math_pipe_throttle 0.17) and
+    `not_selected` rises from 0.03 to 0.38 (ncu 0.28).
+    occupancy_single_grid_samples.json: the lone warps of the persistent kernel with the current model
+    and grid samples: the issue cycle is 0.90-1.01 per warp instruction (ncu: 1.00; the old rule 0.16)."""
+    new = _load("timing_simulated_warp_states.json")
+    old = _load("timing_simulated.json")
+    assert len(new) == 12
+    for k, v in new.items():
+        assert v["cycles"] == old[k]["cycles"] and v["warp_insts"] == old[k]["warp_insts"], k
+        ws = v["warp_states"]
+        share = ws["selected"] / sum(ws.values())
+        issue_rate = v["scheduler_states"]["issued"] / sum(ws.values())  # issue slots per resident warp-cycle
+        assert share == pytest.approx(issue_rate, rel=0.03), k
+        assert old[k]["stall_groups"]["selected"] < 0.5 * v["stall_groups"]["selected"], k
+    s1 = new["sibenik/1/while_while@132"]["stall_groups"]
+    assert s1["selected"] == pytest.approx(0.07, abs=0.005) and s1["unit_busy"] == pytest.approx(0.13, abs=0.005)
+    assert s1["not_selected"] == pytest.approx(0.38, abs=0.005)
+    assert old["sibenik/1/while_while@132"]["stall_groups"]["unit_busy"] == pytest.approx(0.50, abs=0.005)
+    meas = _load("occupancy_measured.json")
+    lone = OS.single_breakdown(meas, _load("occupancy_single_grid_samples.json"))
+    assert len(lone) == 3
+    for c, v in lone.items():
+        assert 0.89 < v["sim"]["issue"] < 1.02 and v["gpu"]["issue"] == pytest.approx(1.0, abs=0.001), c
+    s = lone["sibenik/1/persistent@1x32"]
+    # cycles per simulated warp instruction: dependency 2.14, memory 2.24, unit busy 0.11, issue 0.98
+    assert s["sim_cycles_per_inst"] == pytest.approx(5.46, abs=0.01)
+    assert s["sim"]["dependency"] == pytest.approx(2.14, abs=0.01) and s["sim"]["memory"] == pytest.approx(2.24, abs=0.01)

@@ -7,16 +7,22 @@ reports the machine-code address of `engine.simulate` and of every engine and me
 into it (`library.get_pointer_to_function`), attaches `perf record -e cpu-clock` to it while it
 runs the launches, and attributes every sample to the unit whose code holds it.
 
+With `--lines` the engine is compiled with DWARF line tables (NUMBA_DEBUGINFO=1, in a separate numba cache
+directory: a cold compile of several minutes) and every sample inside `simulate` is attributed to the
+source line its machine code came from (`addr2line` on the object code numba keeps in its cache file).
+Inlined units report their own lines, so this is the real build's profile by line; samples in the
+called memory levels show as `??`.
+
 With `--noinline` the hot units are compiled as functions of their own (jit.inline_unit without
 inline="always", in a separate numba cache directory), so samples land in named units; that
 build runs about 2x slower (call overhead), so its shares are indicative. Without it (the real
 build, one function) the samples are binned by code address and the hottest stretches printed
 as disassembly (`objdump`), to be read against the source.
 
-    python -m experiments.profile_engine [--noinline] [--blocks 480] [--launches 4] [--out FILE]
+    python -m experiments.profile_engine [--noinline | --lines] [--blocks 480] [--launches 4] [--out FILE]
         [--workload bench|speculative_1|while_while] [--functional]
 
-Needs `perf` and `objdump` on PATH and permission to attach (perf_event_paranoid <= 1 or root).
+Needs `perf`, `objdump` (and for --lines `nm`, `addr2line`) on PATH and permission to attach (perf_event_paranoid <= 1 or root).
 """
 from __future__ import annotations
 
@@ -31,6 +37,31 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _object_code(cache_dir: str) -> bytes:
+    """The object code of `engine.simulate` from numba's cache file (the newest index entry's data
+    file): numba pickles each compiled library with its ELF object."""
+    import glob
+    import pickle
+
+    nbc = max(glob.glob(os.path.join(cache_dir, "*", "engine.simulate-*.nbc")), key=os.path.getmtime)
+
+    def walk(o):
+        if isinstance(o, bytes) and o[:4] == b"\x7fELF":
+            return o
+        if isinstance(o, (tuple, list)):
+            for x in o:
+                r = walk(x)
+                if r is not None:
+                    return r
+        return None
+    obj = walk(pickle.loads(Path(nbc).read_bytes()))
+    if obj is None:
+        raise RuntimeError(f"no object code in {nbc}")
+    return obj
 
 
 def _child(blocks: int, launches: int, info_path: str, workload: str = "bench", timing: bool = True) -> None:
@@ -85,7 +116,9 @@ def _child(blocks: int, launches: int, info_path: str, workload: str = "bench", 
     entry = lib.get_pointer_to_function(cres.fndesc.llvm_func_name)
     code = ctypes.string_at(entry, 1 << 20)  # the entry's code and what follows it
     Path(info_path + ".bin").write_bytes(code)
-    Path(info_path).write_text(json.dumps({"pid": os.getpid(), "entry": entry,
+    if os.environ.get("NUMBA_DEBUGINFO") == "1":
+        Path(info_path + ".o").write_bytes(_object_code(os.environ["NUMBA_CACHE_DIR"]))
+    Path(info_path).write_text(json.dumps({"pid": os.getpid(), "entry": entry, "name": cres.fndesc.llvm_func_name,
                                            "symbols": sorted((a, n) for a, n in set(syms) if a)}))
     while not Path(info_path + ".go").exists():
         time.sleep(0.05)
@@ -100,8 +133,8 @@ def _child(blocks: int, launches: int, info_path: str, workload: str = "bench", 
 
 
 def profile(noinline: bool = False, blocks: int = 480, launches: int = 4, workload: str = "bench",
-            timing: bool = True) -> dict:
-    for tool in ("perf", "objdump"):
+            timing: bool = True, lines: bool = False) -> dict:
+    for tool in ("perf", "objdump") + (("nm", "addr2line") if lines else ()):
         if shutil.which(tool) is None:
             raise RuntimeError(f"profile_engine needs `{tool}` on PATH")
     work = Path(tempfile.mkdtemp(prefix="simt-profile-"))
@@ -110,6 +143,9 @@ def profile(noinline: bool = False, blocks: int = 480, launches: int = 4, worklo
     if noinline:
         env["SIMT_SIM_NOINLINE"] = "1"
         env["NUMBA_CACHE_DIR"] = str(work / "numba-cache")  # never mix with the inlined build's cache
+    elif lines:  # line tables; a cache of its own, kept between runs (the compile takes minutes)
+        env["NUMBA_DEBUGINFO"] = "1"
+        env["NUMBA_CACHE_DIR"] = str(Path(tempfile.gettempdir()) / "simt-profile-lines-cache")
     child = subprocess.Popen([sys.executable, "-m", "experiments.profile_engine", "--child", info,
                               "--blocks", str(blocks), "--launches", str(launches), "--workload", workload]
                              + ([] if timing else ["--functional"]), env=env,
@@ -154,17 +190,47 @@ def profile(noinline: bool = False, blocks: int = 480, launches: int = 4, worklo
             by_unit["outside the engine's code"] += 1
             outside[w] += 1
     n = max(1, len(ips))
-    res = {"build": "noinline" if noinline else "inlined", "samples": len(ips), "cpu_s": done["cpu_s"],
+    res = {"build": "noinline" if noinline else ("inlined, line tables" if lines else "inlined"), "samples": len(ips), "cpu_s": done["cpu_s"],
            "warp_insts_per_cpu_s": done["warp_insts"] / done["cpu_s"],
            "by_unit": {k: v / n for k, v in by_unit.most_common()},
            "outside": {k: v / n for k, v in outside.most_common(12)},  # perf's symbol and object
            "workload": workload, "mode": "timing" if timing else "functional",
            "command": "python -m experiments.profile_engine" + (" --noinline" if noinline else "")
+           + (" --lines" if lines else "")
            + f" --workload {workload}" + ("" if timing else " --functional")}
-    if not noinline:
+    if lines:
+        res["by_line"] = _by_line(Path(info + ".o"), meta["name"], entry, ips)
+    elif not noinline:
         res["hot_stretches"] = _hot_stretches(work / "info.json.bin", entry, ips)
     shutil.rmtree(work, ignore_errors=True)
     return res
+
+
+def _by_line(obj: Path, name: str, entry: int, ips: list, n_top: int = 40) -> dict:
+    """Share of all samples per source line of simulate's code (file:line; `?` where the compiler
+    kept no line, `??` outside simulate: the called memory levels)."""
+    sym = None
+    for ln in subprocess.run(["nm", str(obj)], capture_output=True, text=True).stdout.splitlines():
+        p = ln.split()
+        if len(p) == 3 and p[1] == "T" and p[2] == name:
+            sym = int(p[0], 16)
+    if sym is None:
+        raise RuntimeError(f"simulate's symbol is not in {obj}")
+    offs = collections.Counter(ip - entry for ip in ips if 0 <= ip - entry < (1 << 24))
+    order = sorted(offs)
+    out = subprocess.run(["addr2line", "-e", str(obj), "-a"], input="\n".join(hex(sym + o) for o in order),
+                         capture_output=True, text=True).stdout.splitlines()
+    where, cur = {}, None
+    for ln in out:
+        if ln.startswith("0x"):
+            cur = int(ln, 16) - sym
+        elif cur is not None and cur not in where:
+            where[cur] = ln.split(" (discriminator")[0].replace(str(Path(__file__).resolve().parents[1]) + "/", "")
+    by = collections.Counter()
+    for o, c in offs.items():
+        by[where.get(o, "??")] += c
+    n = max(1, len(ips))
+    return {k: v / n for k, v in by.most_common(n_top)}
 
 
 def _hot_stretches(code_bin: Path, entry: int, ips: list, n_top: int = 8, window: int = 48) -> list:
@@ -203,6 +269,7 @@ def _hot_stretches(code_bin: Path, entry: int, ips: list, n_top: int = 8, window
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--noinline", action="store_true", help="units as separate functions (named samples)")
+    ap.add_argument("--lines", action="store_true", help="the real build with line tables: samples per source line")
     ap.add_argument("--blocks", type=int, default=480)
     ap.add_argument("--launches", type=int, default=4)
     ap.add_argument("--workload", default="bench",
@@ -214,13 +281,21 @@ def main(argv=None) -> int:
     if a.child:
         _child(a.blocks, a.launches, a.child, a.workload, not a.functional)
         return 0
-    res = profile(a.noinline, a.blocks, a.launches, a.workload, not a.functional)
+    if a.noinline and a.lines:
+        ap.error("--noinline and --lines are exclusive")
+    res = profile(a.noinline, a.blocks, a.launches, a.workload, not a.functional, a.lines)
     print(f"{res['build']} build: {res['samples']} samples, {res['warp_insts_per_cpu_s'] / 1e6:.2f} M warp "
           f"instructions per CPU second")
     for unit, share in res["by_unit"].items():
         print(f"  {100 * share:5.1f}%  {unit}")
     for w, share in res["outside"].items():
         print(f"          {100 * share:5.1f}%  outside: {w}")
+    for where, share in res.get("by_line", {}).items():
+        src = ""
+        f, _, line = where.rpartition(":")
+        if line.isdigit() and (ROOT / f).exists():
+            src = (ROOT / f).read_text().splitlines()[int(line) - 1].strip()
+        print(f"  {100 * share:5.1f}%  {where:28s} {src}")
     for h in res.get("hot_stretches", []):
         print(f"\n--- simulate+{h['offset']:#x}: {100 * h['share']:.1f}% of samples")
         print("\n".join(h["code"]))

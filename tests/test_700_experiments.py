@@ -322,3 +322,21 @@ def test_708_compare_scenes_reads_records_only(tmp_path):
     assert "+18.0% -> +5.0%" in ww and "+1.0% -> +12.0%" in ww
     assert ww.endswith("| core clock (on-chip) -> memory clock (DRAM) |")
     assert "Experiment 1" not in text  # no exp1 records: no table
+
+
+def test_709_profile_engine_finds_simulates_object_code_in_numbas_cache(tmp_path):
+    # profile_engine --lines reads simulate's ELF object out of numba's pickled cache file (the newest
+    # engine.simulate-*.nbc): here a stand-in pickle with the object two levels down
+    import pickle
+
+    from experiments import profile_engine as PE
+    d = tmp_path / "simt_sim_0123"
+    d.mkdir()
+    obj = b"\x7fELF" + bytes(range(60))
+    (d / "engine.simulate-1019.py311.1.nbc").write_bytes(pickle.dumps(("key", [("lib", "object", (obj, 1))])))
+    assert PE._object_code(str(tmp_path)) == obj
+    (d / "engine.simulate-1019.py311.1.nbc").write_bytes(pickle.dumps(("key", [b"no object"])))
+    with pytest.raises(RuntimeError, match="no object code"):
+        PE._object_code(str(tmp_path))
+    with pytest.raises(SystemExit):
+        PE.main(["--lines", "--noinline"])

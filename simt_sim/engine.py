@@ -798,19 +798,18 @@ def scoreboard_ready(g, npc, prog, warps):
 # issue: one instruction of warp g
 # =====================================================================================================
 @inline_unit
-def issue_instruction(g, sm, s, q, cycle, n_issue_this, sample, timing, stamp, prog, icfg, fcfg, warps, blocks,
+def issue_instruction(g, top, pc, kind, sm, s, q, cycle, n_issue_this, sample, timing, stamp, prog, icfg, fcfg,
+                      warps, blocks,
                       sch, ms, ctrs, scr):
-    """Count, time and execute the instruction at warp g's pc. Returns (next pc or -1 when the
-    SIMT stack was rewritten, the cycles until this warp may issue again at the earliest, the
-    instruction's kind, ok). On a fault ctrs.err is set and ok is False."""
+    """Count, time and execute the instruction at warp g's pc (its SIMT-stack entry top, of kind
+    Prog.op_kind[pc]: the caller has read them). Returns (next pc or -1 when the SIMT stack was
+    rewritten, the cycles until this warp may issue again at the earliest, the instruction's kind,
+    ok). On a fault ctrs.err is set and ok is False."""
     code = prog.code
     ctr = ctrs.ctr
     err = ctrs.err
-    top = warps.st_top[g] - 1
-    pc = warps.st_pc[g, top]
     op = code[pc, isa.F_OP]
     region = code[pc, isa.F_REGION]
-    kind = prog.op_kind[pc]
     if n_issue_this == 0:
         if sample:
             sch.vec[q, region, WS_NOT_SELECTED] -= 1
@@ -1117,11 +1116,14 @@ def simulate(prog, icfg, fcfg, warps, blocks, sch, ms, ctrs, scr):
                 sch.last[sm, s] = best_k
                 n_issue_this = 0
                 while True:
-                    pc = st_pc[g, st_top[g] - 1]
-                    loop[LS_STAMP] += 1 if op_kind[pc] == isa.KIND_MEM else 0
+                    top = st_top[g] - 1
+                    pc = st_pc[g, top]
+                    kind = op_kind[pc]
+                    if kind == isa.KIND_MEM:
+                        loop[LS_STAMP] += 1
                     next_pc, issue_lat, kind, ok = issue_instruction(
-                        g, sm, s, q, cycle, n_issue_this, sample, timing, loop[LS_STAMP], prog, icfg, fcfg, warps,
-                        blocks, sch, ms, ctrs, scr)
+                        g, top, pc, kind, sm, s, q, cycle, n_issue_this, sample, timing, loop[LS_STAMP], prog, icfg,
+                        fcfg, warps, blocks, sch, ms, ctrs, scr)
                     if not ok:
                         break
                     n_issue_this += 1

@@ -453,9 +453,9 @@ def measure_loop(out_path: str, cubin: str) -> None:
     write_json_atomic(out_path, res)
 
 
-def simulate_loop(out: str | None, taken: int = 0, divergent: int = 0) -> dict:
+def simulate_loop(out: str | None, taken: int = 0, divergent: int = 0, knobs: dict | None = None) -> dict:
     """lat_loop's twin in the simulator's ISA on one H100 SM, one warp (taken / divergent: the preset's
-    branch knobs for a what-if; out None: return the cycles without writing)."""
+    branch knobs for a what-if; knobs: further preset fields; out None: return the cycles without writing)."""
     from simt_sim.builder import KernelBuilder
     from simt_sim.config import preset
     from simt_sim.device import Device
@@ -482,7 +482,8 @@ def simulate_loop(out: str | None, taken: int = 0, divergent: int = 0) -> dict:
                 b.iadd(i, 1, out=i)
             b.st("global", b.imad(tid, 4, b.param("out")), f)
             prog = b.build()
-            dev = Device(preset("H100").with_(n_sm=1, taken_branch_latency=taken, divergent_branch_latency=divergent))
+            dev = Device(preset("H100").with_(n_sm=1, taken_branch_latency=taken, divergent_branch_latency=divergent,
+                                              **(knobs or {})))
             st = dev.launch(prog, 1, 32, {"out": dev.malloc(128)})
             cyc[iters] = st.cycles
         per = (cyc[LOOP_ITERS[1]] - cyc[LOOP_ITERS[0]]) / (LOOP_ITERS[1] - LOOP_ITERS[0])

@@ -207,16 +207,17 @@ def profile(noinline: bool = False, blocks: int = 480, launches: int = 4, worklo
 
 
 def _by_line(obj: Path, name: str, entry: int, ips: list, n_top: int = 40) -> dict:
-    """Share of all samples per source line of simulate's code (file:line; `?` where the compiler
-    kept no line, `??` outside simulate: the called memory levels)."""
-    sym = None
-    for ln in subprocess.run(["nm", str(obj)], capture_output=True, text=True).stdout.splitlines():
+    """Share of all samples per source line of simulate's code (file:line; addr2line's `?` where the
+    compiler kept no line); samples outside simulate's own code (the called memory levels, Python) are
+    one entry, "outside simulate"."""
+    sym = size = None
+    for ln in subprocess.run(["nm", "-S", str(obj)], capture_output=True, text=True).stdout.splitlines():
         p = ln.split()
-        if len(p) == 3 and p[1] == "T" and p[2] == name:
-            sym = int(p[0], 16)
+        if len(p) == 4 and p[2] == "T" and p[3] == name:
+            sym, size = int(p[0], 16), int(p[1], 16)
     if sym is None:
         raise RuntimeError(f"simulate's symbol is not in {obj}")
-    offs = collections.Counter(ip - entry for ip in ips if 0 <= ip - entry < (1 << 24))
+    offs = collections.Counter(ip - entry for ip in ips if 0 <= ip - entry < size)
     order = sorted(offs)
     out = subprocess.run(["addr2line", "-e", str(obj), "-a"], input="\n".join(hex(sym + o) for o in order),
                          capture_output=True, text=True).stdout.splitlines()
@@ -226,9 +227,9 @@ def _by_line(obj: Path, name: str, entry: int, ips: list, n_top: int = 40) -> di
             cur = int(ln, 16) - sym
         elif cur is not None and cur not in where:
             where[cur] = ln.split(" (discriminator")[0].replace(str(Path(__file__).resolve().parents[1]) + "/", "")
-    by = collections.Counter()
+    by = collections.Counter({"outside simulate": len(ips) - sum(offs.values())})
     for o, c in offs.items():
-        by[where.get(o, "??")] += c
+        by[where.get(o, "??:?")] += c
     n = max(1, len(ips))
     return {k: v / n for k, v in by.most_common(n_top)}
 

@@ -56,6 +56,7 @@ FIELD_RULES = {
     "shared_per_sm": ("int", 0), "shared_alloc_unit": ("int", POSITIVE), "simt_stack_depth": ("int", POSITIVE),
     "alu_latency": ("int", 1), "mul_latency": ("int", 1), "sfu_latency": ("int", 1), "branch_latency": ("int", 1),
     "taken_branch_latency": ("int", 0), "divergent_branch_latency": ("int", 0), "const_latency": ("int", 0),
+    "branch_issue_delay": ("int", 0),
     "barrier_latency": ("int", 1), "shared_latency": ("int", 1), "shared_atomic_cycles": ("int", 0),
     "shared_banks": ("int", POSITIVE),
     "core_mhz": ("number", POSITIVE), "l2_mhz": ("number", POSITIVE),  # l2_mhz may also be None
@@ -137,6 +138,10 @@ class GPUConfig:
     # 0: branch_latency (the H100 and H200 presets set them from the device's measurements)
     taken_branch_latency: int = 0
     divergent_branch_latency: int = 0
+    # a guarded (conditional) bra issues at least this many cycles after its warp's previous instruction
+    # (nvcc's sm_90 control codes wait 11-13 cycles before most branches, results/h100/sass_control.json.gz;
+    # unguarded ones are the simulator's loop back-edges, which nvcc's rotated loops do not have); 0: off
+    branch_issue_delay: int = 0
     # ldparam (a kernel parameter from the constant bank); 0: alu_latency (the H100 and H200 presets: the
     # dependent LDC the device measured, 34 cycles, docs/hardware_correlation.md)
     const_latency: int = 0

@@ -223,6 +223,7 @@ class Device:
             fcfg[K.FC_LAT_TAKEN] = cfg.taken_branch_latency or cfg.branch_latency
             fcfg[K.FC_LAT_DIVERGE] = cfg.divergent_branch_latency or cfg.branch_latency
             fcfg[K.FC_LAT_CONST] = cfg.const_latency or cfg.alu_latency
+            fcfg[K.FC_BRANCH_DELAY] = cfg.branch_issue_delay
             fcfg[K.FC_II_ALU] = 32.0 / cfg.alu_lanes_per_scheduler
             fcfg[K.FC_II_SFU] = 32.0 / cfg.sfu_lanes_per_scheduler
             fcfg[K.FC_II_LDST] = 32.0 / cfg.ldst_lanes_per_scheduler

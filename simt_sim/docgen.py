@@ -49,6 +49,7 @@ FIELD_DOCS: dict[str, tuple[str, str]] = {
     "mul_latency": ("core cycles", "imul / imad (latency class mul)"),
     "sfu_latency": ("core cycles", "frcp / fsqrt / frsq"),
     "branch_latency": ("core cycles", "a warp's next issue after any control instruction"),
+    "branch_issue_delay": ("core cycles", "a guarded `bra` issues at least this long after its warp's previous instruction (nvcc's control codes before sm_90 branches); 0: off"),
     "taken_branch_latency": ("core cycles", "a warp's next issue after a `bra` that all its active lanes take; 0: `branch_latency`"),
     "divergent_branch_latency": ("core cycles", "a warp's next issue after a `bra` that splits it; 0: `branch_latency`"),
     "const_latency": ("core cycles", "`ldparam` (latency class const: a kernel parameter from the constant bank); 0: `alu_latency`"),

@@ -212,7 +212,7 @@ def issuable_now(q, k, sm, s, cycle, timing, elig, next_op, unit_free, ms, sch):
     """Warp k of scheduler q may issue at `cycle`: active, its operands ready, its next
     instruction's unit free and, for a load that can miss, an MSHR free (the fast selections'
     test, on the scheduler's mirror rows Scheds.elig / next_op; the full scan makes the same
-    tests one by one on the warp's own state to record which one failed)."""
+    tests one by one on the same rows to record which one failed)."""
     if elig[q, k] > cycle:
         return False
     op = next_op[q, k]
@@ -1033,6 +1033,7 @@ def simulate(prog, icfg, fcfg, warps, blocks, sch, ms, ctrs, scr):
     dual = icfg[K.IC_DUAL_ISSUE] != 0
     n_code = prog.code.shape[0]
     issue_interval = max(1.0, fcfg[K.FC_ISSUE_INTERVAL])
+    branch_delay = np.int64(fcfg[K.FC_BRANCH_DELAY])
     sample_interval = max(np.int64(1), icfg[K.IC_SAMPLE_INTERVAL])
     pause_visits = icfg[K.IC_PAUSE_STEPS]
     code = prog.code
@@ -1069,8 +1070,9 @@ def simulate(prog, icfg, fcfg, warps, blocks, sch, ms, ctrs, scr):
     visits = 0
     # A scheduler's warps change state only through its own events (memory timing is resolved at
     # issue) or a barrier release / block launch on its SM (which wakes it), so a scheduler is
-    # visited only when it issued last cycle or one of its events is due (q_next). The warp-state
-    # counts of a scan hold until its next scan and are flushed lazily, weighted by the gap.
+    # visited only when it issued last cycle, one of its events is due or (timing) its next warp-state
+    # sample is (q_next). A sample's counts hold until the next sample and are flushed lazily,
+    # weighted by the gap.
     while loop[LS_BLOCKS_DONE] < NB:
         for sm in range(n_sm):
             if sm_next[sm] > cycle:
@@ -1145,6 +1147,8 @@ def simulate(prog, icfg, fcfg, warps, blocks, sch, ms, ctrs, scr):
                         break
                     t_dep, wait_mem = scoreboard_ready(g, npc, prog, warps)
                     earliest = cycle + np.int64(issue_lat)
+                    if branch_delay > 0 and code[npc, isa.F_OP] == isa.OP_BRA and code[npc, isa.F_GUARD] >= 0:
+                        earliest = max(earliest, cycle + branch_delay)  # the compiler's wait before a branch
                     if earliest > t_dep:
                         wait_mem = 0
                     if w_state[g] == W_BARRIER:  # keep the operand wait for after the release

@@ -514,6 +514,41 @@ def test_225_grid_samples_agree_with_sampling_every_visit():
         assert shares[16][k] == pytest.approx(v, abs=0.003), k
 
 
+def test_226_grid_samples_hold_while_a_scheduler_waits_at_a_barrier():
+    # every warp but warp 1 waits at a barrier while warp 1 (scheduler 1 of 2) loops over loads, so
+    # scheduler 0 has nothing that can change before the barrier releases (no next event): it samples
+    # once and sleeps, and that sample must hold until the release. The barrier share at 16 then
+    # equals the share at 1 (in exact per-cycle counting the barrier wait of warps 0, 2 and 3 is
+    # almost all of their lives: 3 of the 4 warps' cycles, less their few instructions)
+    b = KernelBuilder("late_warp")
+    warp = b.s2r("warpid")
+    src = b.param("src")
+    acc = b.mov(0)
+    with b.if_(b.isetp("eq", warp, 1)):
+        i = b.mov(0)
+        with b.while_(lambda: b.isetp("lt", i, 40)):
+            b.iadd(acc, b.ld("global", b.imad(b.and_(b.imul(i, 37), 255), 4, src)), out=acc)
+            b.iadd(i, 1, out=i)
+    b.barrier()
+    store_per_thread(b, acc)
+    prog = b.build()
+    shares = {}
+    for interval in (1, 16):
+        dev = Device(GTX590.with_(n_sm=1), state_sample_interval=interval)
+        src_a = dev.upload(np.arange(256, dtype=np.int32))
+        out = dev.malloc(4 * 128)
+        st = dev.launch(prog, 1, 128, {"src": src_a, "out": out})
+        tot = {}
+        for per_region in st.warp_states.values():
+            for k, v in per_region.items():
+                tot[k] = tot.get(k, 0) + v
+        assert sum(tot.values()) == pytest.approx(st.engine["resident_warp_cycles"], rel=0.02)
+        shares[interval] = {k: v / sum(tot.values()) for k, v in tot.items()}
+    assert 0.70 < shares[1]["barrier"] < 0.75
+    for k, v in shares[1].items():
+        assert shares[16][k] == pytest.approx(v, abs=0.01), k
+
+
 def test_224_every_policy_gives_the_same_architectural_results():
     # scheduling changes timing, never results: LRR, GTO and two-level (active set of 2 warps)
     prog = _mixed_kernel()

@@ -333,3 +333,15 @@ def test_2317_const_latency_times_ldparam():
     # result at 34 + 18 = 52
     st, _, _ = launch(prog, config=cfg.with_(const_latency=34), args={"x": 5})
     assert (list(st.per_pc["warp_cycles"]), st.cycles) == ([0, 34, 1], 52)
+
+
+@pytest.mark.parametrize("lanes_taking", [0, 32, 16])
+def test_2316_branch_issue_delay(lanes_taking):
+    # branch_issue_delay D: a guarded bra issues no sooner than D cycles after its warp's previous
+    # instruction (nvcc's control codes wait 11-13 cycles before most sm_90 branches). With alu_latency 4, in
+    # `if (p) iadd` isetp p issues at t, mov at t+1, the clock read c0 at t+2 and the bra at t+4 (p
+    # ready), 2 cycles after c0: D = 13 delays it to c0 + 13, 11 cycles more, whether the bra is
+    # taken, not taken or divergent; D = 3 adds 1; D = 2 adds nothing (0: off, the default)
+    cfg = T1.with_(alu_latency=4)
+    base = _branch_clock_delta(lanes_taking, cfg)
+    assert [_branch_clock_delta(lanes_taking, cfg.with_(branch_issue_delay=d)) - base for d in (2, 3, 13)] == [0, 1, 11]

@@ -645,3 +645,31 @@ def test_385_grid_samples_on_the_whole_card_and_the_lone_warp():
     # cycles per simulated warp instruction: dependency 2.14, memory 2.24, unit busy 0.11, issue 0.98
     assert s["sim_cycles_per_inst"] == pytest.approx(5.46, abs=0.01)
     assert s["sim"]["dependency"] == pytest.approx(2.14, abs=0.01) and s["sim"]["memory"] == pytest.approx(2.24, abs=0.01)
+
+
+def test_386_branch_issue_delay_what_if():
+    """nvcc waits 11-13 cycles before most sm_90 branches (sass_control.json.gz: the instruction ahead
+    of 14 of while-while's 23 BRAs has a stall count of 11-13). As a what-if, branch_issue_delay 13 holds
+    every guarded bra 13 cycles behind its warp's previous instruction; taken_branch_latency 5 (for 14)
+    then leaves the fitted loop twin exactly where the measured 28 cycles per iteration put it (the
+    simulator's loops end in an unguarded back-edge, which nvcc's rotated loops do not have, so the fit
+    moves from the back-edge to the exit test). On the 8-SM shares of five configurations
+    (timing_simulated_8sm_branch_delay.json against timing_simulated_8sm.json) the cycles move by
+    -3.7% to +3.2%: the compiler's branch waits are not the missing cost either. Not adopted."""
+    import sass_control as SC
+
+    rows = SC.load(str(RESULTS / "sass_control.json.gz"))["kernels"]["while_while"]
+    ahead = [rows[i - 1]["stall"] for i, r in enumerate(rows) if r["sass"].split()[0].endswith("BRA")
+             or (len(r["sass"].split()) > 1 and r["sass"].split()[1] == "BRA")]
+    assert len(ahead) == 23 and sum(11 <= s <= 13 for s in ahead) == 14
+    base = OS.simulate_loop(None, taken=14, divergent=20)
+    delayed = OS.simulate_loop(None, taken=5, divergent=20, knobs={"branch_issue_delay": 13})
+    assert {k: v["cycles"] for k, v in delayed.items()} == {k: v["cycles"] for k, v in base.items()}
+    assert (base["uniform_base8"]["cycles_per_outer_iteration"] - base["uniform"]["cycles_per_outer_iteration"]) / 8 \
+        == pytest.approx(28.0, abs=0.01)
+    new, old = _load("timing_simulated_8sm_branch_delay.json"), _load("timing_simulated_8sm.json")
+    assert len(new) == 5
+    moves = {k: v["cycles"] / old[k]["cycles"] - 1 for k, v in new.items()}
+    assert all(v["overrides"] == {"branch_issue_delay": 13, "taken_branch_latency": 5}
+               for v in new.values())
+    assert min(moves.values()) == pytest.approx(-0.037, abs=0.001) and max(moves.values()) == pytest.approx(0.032, abs=0.001)

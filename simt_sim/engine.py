@@ -144,10 +144,10 @@ def release_barrier(sm, bslot, cycle, icfg, fcfg, warps, blocks, sch):
         if warps.state[base + k2] == W_BARRIER:
             warps.state[base + k2] = W_ACTIVE
             warps.ready[base + k2] = max(warps.ready[base + k2], cycle + np.int64(fcfg[K.FC_BAR_LAT]))
-            sch.elig[sm * NS + (local + k2) % NS, (local + k2) // NS] = warps.ready[base + k2]
-            op = sch.next_op[sm * NS + (local + k2) % NS, (local + k2) // NS]
-            sch.next_op[sm * NS + (local + k2) % NS, (local + k2) // NS] = \
-                (op & ~NEXT_OP_STATE_MASK) | (W_ACTIVE << NEXT_OP_STATE_SHIFT)
+            q2 = sm * NS + (local + k2) % NS  # its scheduler, and its index there
+            k = (local + k2) // NS
+            sch.elig[q2, k] = warps.ready[base + k2]
+            sch.next_op[q2, k] = (sch.next_op[q2, k] & ~NEXT_OP_STATE_MASK) | (W_ACTIVE << NEXT_OP_STATE_SHIFT)
     wake_sm(sm, cycle, icfg[K.IC_N_SCHED], sch)
 
 
@@ -205,6 +205,12 @@ def next_op_code(pc, prog, state, wait_mem):
     return prog.op_unit[pc] | (NEXT_OP_CAN_MISS if prog.can_miss[pc] != 0 else 0) | \
         (NEXT_OP_WAIT_MEM if wait_mem != 0 else 0) | (np.int64(state) << NEXT_OP_STATE_SHIFT) | \
         (np.int64(prog.region[pc]) << NEXT_OP_REGION_SHIFT)
+
+
+@inline_unit
+def next_op_state(op):
+    """The warp state (W_*) a Scheds.next_op entry records."""
+    return (op >> NEXT_OP_STATE_SHIFT) & 3
 
 
 @inline_unit
@@ -288,7 +294,7 @@ def select_warp(q, sm, s, cycle, sample, timing, prog, icfg, warps, sch, ms, scr
             k += 1
             if k >= n_ws:
                 k = 0
-            if (next_op[q, k] >> NEXT_OP_STATE_SHIFT) & 3 == W_FREE:
+            if next_op_state(next_op[q, k]) == W_FREE:
                 continue
             any_active = True
             if issuable_now(q, k, sm, s, cycle, timing, elig, next_op, unit_free, ms, sch):
@@ -304,7 +310,7 @@ def select_warp(q, sm, s, cycle, sample, timing, prog, icfg, warps, sch, ms, scr
         # the scheduler's mirror rows say everything the scan needs of warp k (its own state line, stack
         # and program entries are far apart in the host's memory)
         op = next_op[q, k]
-        state = (op >> NEXT_OP_STATE_SHIFT) & 3
+        state = next_op_state(op)
         if state == W_FREE:
             continue
         any_active = True
@@ -799,8 +805,7 @@ def scoreboard_ready(g, npc, prog, warps):
 # =====================================================================================================
 @inline_unit
 def issue_instruction(g, top, pc, kind, sm, s, q, cycle, n_issue_this, sample, timing, stamp, prog, icfg, fcfg,
-                      warps, blocks,
-                      sch, ms, ctrs, scr):
+                      warps, blocks, sch, ms, ctrs, scr):
     """Count, time and execute the instruction at warp g's pc (its SIMT-stack entry top, of kind
     Prog.op_kind[pc]: the caller has read them). Returns (next pc or -1 when the SIMT stack was
     rewritten, the cycles until this warp may issue again at the earliest, the instruction's kind,

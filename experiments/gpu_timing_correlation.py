@@ -1436,6 +1436,87 @@ def queued_card_markdown(rows: list[dict]) -> str:
                      f"{r['median_error_direct']:+.1%} |")
     return "\n".join(lines)
 
+RANK_DOC_BEGIN, RANK_DOC_END = "<!-- ranking-reproducibility:begin -->", "<!-- ranking-reproducibility:end -->"
+RANK_BAND_QUANTILE = 0.9  # the band: this quantile of a kernel's speed change against its peers between sessions
+
+
+def ranking_reproducibility(measured: dict, simulated: dict, queued: dict, n_sm=COMPARED_SMS) -> dict:
+    """How far the card ranks its own kernels the same way twice, against which the simulator's ranking
+    is judged. Three measurements of every configuration on one card: `measured`'s CUDA events (one
+    session), `queued`'s isolated launches (the same method, another session) and its queued launches
+    (no host launch latency, the speed the simulator models). Per scene-generation: each measurement's
+    fastest kernel and whether all three agree (only then does the card name one fastest kernel); the
+    kernels within the band of the queued measurement's fastest (the band: RANK_BAND_QUANTILE of
+    |r / median r - 1| over all configurations, r = isolated / events speed, the median taken per
+    scene-generation so that a drift common to a session's kernels is not counted as rank noise); the
+    simulated fastest, and Spearman rank correlations GPU against GPU (events vs queued) and simulator
+    against GPU (queued)."""
+    if measured.get("device") != queued.get("device"):
+        raise ValueError(f"ranking_reproducibility compares one card with itself: the events record is the "
+                         f"{measured.get('device')}'s, the queued one the {queued.get('device')}'s")
+    rows = compare(measured, {}, simulated, n_sm)["rows"]
+    sessions = {"events": lambda r: measured["configs"][r["config"]]["mrays_per_s"],
+                "isolated": lambda r: queued["configs"][r["config"]]["isolated"]["mrays_per_s"],
+                "queued": lambda r: queued["configs"][r["config"]]["queued"]["mrays_per_s"]}
+    rows = [r for r in rows if queued["configs"].get(r["config"], {}).get("validated")]
+    dev = []
+    groups = {}
+    for r in rows:
+        groups.setdefault(f"{r['scene']}/{r['generation']}", []).append(r)
+    for rs in groups.values():
+        ratio = np.array([sessions["isolated"](r) / sessions["events"](r) for r in rs])
+        dev += list(np.abs(ratio / np.median(ratio) - 1))
+    band = float(np.quantile(dev, RANK_BAND_QUANTILE))
+    out = {}
+    for sg, rs in groups.items():
+        speed = {name: {r["kernel"]: f(r) for r in rs} for name, f in sessions.items()}
+        fastest = {name: max(v, key=v.get) for name, v in speed.items()}
+        sim = {r["kernel"]: r["simulated"]["mrays_per_s"] for r in rs}
+        fs = max(sim, key=sim.get)
+        top = max(speed["queued"].values())
+        tied = sorted((k for k, v in speed["queued"].items() if v >= top * (1 - band)), key=lambda k: -speed["queued"][k])
+        kernels = list(sim)
+        agree = len(set(fastest.values())) == 1
+        out[sg] = {"fastest": fastest, "agree": agree, "tied": tied, "fastest_simulated": fs,
+                   "simulated_in_band": fs in tied, "same_fastest": agree and fs == fastest["queued"],
+                   # the simulated speed of the card's fastest (queued) against the simulated fastest's
+                   "simulated_gap": 1 - sim[fastest["queued"]] / sim[fs],
+                   "spearman_gpu": spearman([speed["events"][k] for k in kernels], [speed["queued"][k] for k in kernels]),
+                   "spearman_sim": spearman([speed["queued"][k] for k in kernels], [sim[k] for k in kernels])}
+    pairs = {f"{a}/{b}": sum(v["fastest"][a] == v["fastest"][b] for v in out.values())
+             for a, b in (("events", "isolated"), ("events", "queued"), ("isolated", "queued"))}
+    return {"band": band, "band_quantile": RANK_BAND_QUANTILE, "median_rank_noise": float(np.median(dev)),
+            "scene_generations": out, "gpu_pairs_same_fastest": pairs,
+            "decidable": sum(v["agree"] for v in out.values()),
+            "same_fastest_where_decidable": sum(v["same_fastest"] for v in out.values()),
+            "simulated_in_band": sum(v["simulated_in_band"] for v in out.values()),
+            "events_at": measured.get("measured_at"), "queued_at": queued.get("measured_at"),
+            "device": queued.get("device")}
+
+
+def ranking_markdown(rr: dict) -> str:
+    n = len(rr["scene_generations"])
+    pairs = ", ".join(f"{k.replace('/', ' vs ')} {v} of {n}" for k, v in rr["gpu_pairs_same_fastest"].items())
+    lines = [f"The {rr['device']}'s three measurements of every configuration (CUDA events, {rr['events_at'][:10]}; "
+             f"`measure-queued`'s isolated and queued launches, {rr['queued_at'][:10]}) name the same fastest kernel "
+             f"as each other in: {pairs}. All three agree in **{rr['decidable']} of {n}** scene-generations, and "
+             f"there the simulator names it too in **{rr['same_fastest_where_decidable']} of {rr['decidable']}**. "
+             f"Between two sessions a kernel's speed moves against its scene-generation's others by "
+             f"{rr['median_rank_noise']:.1%} (median; {rr['band_quantile']:.0%} within {rr['band']:.1%}, the band "
+             f"below): the simulated fastest kernel is within that band of the card's fastest (queued) in "
+             f"**{rr['simulated_in_band']} of {n}**.", "",
+             f"| scene / generation | fastest: events / isolated / queued | all three agree | within {rr['band']:.1%} of the "
+             "fastest (queued) | fastest simulated | in the band | simulated gap of the card's fastest | Spearman GPU "
+             "events vs queued | Spearman simulator vs GPU queued |",
+             "|---|---|---|---|---|---|---:|---:|---:|"]
+    for sg, v in rr["scene_generations"].items():
+        f = v["fastest"]
+        lines.append(f"| {sg} | {f['events']} / {f['isolated']} / {f['queued']} | {'yes' if v['agree'] else 'no'} | "
+                     f"{', '.join(v['tied'])} | {v['fastest_simulated']} | {'yes' if v['simulated_in_band'] else 'no'} | "
+                     f"{v['simulated_gap']:.1%} | {v['spearman_gpu']:.2f} | {v['spearman_sim']:.2f} |")
+    return "\n".join(lines)
+
+
 PIPE_DOC_BEGIN, PIPE_DOC_END = "<!-- pipelined-data-stage:begin -->", "<!-- pipelined-data-stage:end -->"
 
 
@@ -1541,6 +1622,8 @@ def report_markdown(measured: dict, ncu: dict, simulated: dict, n_sm=COMPARED_SM
     simulated side from them."""
     cmp = compare(measured, ncu, simulated, n_sm, queued)
     s = cmp["summary"]
+    rr = ranking_reproducibility(measured, simulated, queued, n_sm) \
+        if queued and queued.get("device") == measured.get("device") else None
     rows = [r for r in cmp["rows"] if "speed_error_per_instruction" in r]
     ratio = float(np.median([r["measured"]["warp_insts"] / r["simulated"]["warp_insts"] for r in rows]))
     per_inst = float(np.median([r["speed_error_per_instruction"] for r in rows]))
@@ -1562,6 +1645,12 @@ def report_markdown(measured: dict, ncu: dict, simulated: dict, n_sm=COMPARED_SM
            f"{s['median_abs_speed_error']:+.0%}; Pearson r {s['pearson_mrays']:.3f} across configurations) |",
            f"| same fastest kernel per generation | {sum(v['same_fastest'] for v in s['ranking'].values())} of "
            f"{len(s['ranking'])} scene-generations |",
+           *([f"| (same fastest kernel where the card's three measurements name one; the simulated fastest within "
+              f"{rr['band']:.1%} of the card's, its own speed change between sessions: "
+              f"[how far the card ranks its own kernels](#how-far-the-card-ranks-its-own-kernels-2026-12-24)) | "
+              f"{rr['same_fastest_where_decidable']} of {rr['decidable']} (the card's measurements agree in "
+              f"{rr['decidable']} of {len(rr['scene_generations'])}); within the band {rr['simulated_in_band']} of "
+              f"{len(rr['scene_generations'])} |"] if rr else []),
            *([f"| Mrays/s within 15% of the speed without the host's launch latency (`measure-queued` on the "
               f"{queued['device']}: the time per ray that queuing behind a spin kernel saved there, queued / isolated "
               f"speed {s['queued_gain_range'][0]:.3f}-{s['queued_gain_range'][1]:.3f}, median "
@@ -1784,6 +1873,8 @@ def main(argv=None) -> int:
         write_doc_block(doc, QUEUED_DOC_BEGIN, QUEUED_DOC_END, queued_card_markdown(queued_card_rows(
             load("timing_measured.json"), load("timing_ncu.json"), load("timing_simulated.json"),
             {"h100": load("timing_queued_h100.json"), "h200": load("timing_queued_h200.json")})))
+        write_doc_block(doc, RANK_DOC_BEGIN, RANK_DOC_END, ranking_markdown(ranking_reproducibility(
+            load("timing_measured.json"), load("timing_simulated.json"), load("timing_queued_h100.json"))))
         write_doc_block(doc, PHASE_DOC_BEGIN, PHASE_DOC_END,
                         batch_phase_markdown(batch_phase_rows(res / "ncu", load("timing_simulated.json"))))
         write_doc_block(doc, PIPE_DOC_BEGIN, PIPE_DOC_END,

@@ -465,3 +465,36 @@ def test_387_the_launch_latency_measured_on_the_h100():
     b = _load("block_boundary_measured_h100.json")
     assert b["device"] == "NVIDIA H100 80GB HBM3"
     assert [round(b["results"][f"grid{g}"]["us_per_launch"], 2) for g in (1, 132, 1584, 12288)] == [1.90, 2.01, 2.85, 9.30]
+
+
+def test_388_how_far_the_card_ranks_its_own_kernels():
+    """The H100's three measurements (events 2026-12-21; measure-queued's isolated and queued launches,
+    2026-12-24) against each other and the simulator. Fastest per measurement, e.g. sibenik/2:
+    speculative_1 by events, dynamic_fetch_warp isolated and queued; they agree only on the primary rays
+    (while_while, both scenes): 2 of 6, and the simulator names it on Sibenik only (Conference: speculative_1,
+    4359 against while_while's 4267 simulated Mrays/s, 2.1% ahead, where the card's queued 3845 / 3952 put it
+    2.7% behind). The band: 90% of |isolated / events speed over the scene-generation's median ratio - 1| is
+    within 3.0% (median 1.0%); 3845 / 3952 = 0.973 >= 1 - 0.030, so speculative_1 is within it there and
+    every scene-generation's simulated fastest lies in the band."""
+    m, sim, q = _load("timing_measured.json"), _load("timing_simulated.json"), _load("timing_queued_h100.json")
+    rr = G.ranking_reproducibility(m, sim, q)
+    assert (round(rr["band"], 3), round(rr["median_rank_noise"], 3)) == (0.030, 0.010)
+    assert rr["gpu_pairs_same_fastest"] == {"events/isolated": 2, "events/queued": 4, "isolated/queued": 4}
+    assert (rr["decidable"], rr["same_fastest_where_decidable"], rr["simulated_in_band"]) == (2, 1, 6)
+    sg = rr["scene_generations"]
+    assert {k for k, v in sg.items() if v["agree"]} == {"sibenik/1", "conference/1"}
+    assert sg["sibenik/2"]["fastest"] == {"events": "speculative_1", "isolated": "dynamic_fetch_warp",
+                                          "queued": "dynamic_fetch_warp"}
+    c1 = sg["conference/1"]
+    assert c1["fastest"]["queued"] == "while_while" and c1["fastest_simulated"] == "speculative_1"
+    assert c1["tied"] == ["while_while", "speculative_1"]
+    w, s1 = (q["configs"][f"conference/1/{k}"]["queued"]["mrays_per_s"] for k in ("while_while", "speculative_1"))
+    assert (round(w), round(s1)) == (3952, 3845)
+    assert c1["simulated_gap"] == pytest.approx(1 - 4267 / 4359, abs=5e-4)
+    # the card agrees with itself better than the simulator agrees with it
+    assert min(v["spearman_gpu"] for v in sg.values()) == pytest.approx(0.93, abs=0.005)
+    assert max(v["spearman_sim"] for v in sg.values()) == pytest.approx(0.93, abs=0.005)
+    text = (ROOT / "docs" / "hardware_correlation.md").read_text()
+    assert G.doc_block(text, G.RANK_DOC_BEGIN, G.RANK_DOC_END).strip() == G.ranking_markdown(rr).strip()
+    with pytest.raises(ValueError, match="one card with itself"):
+        G.ranking_reproducibility(m, sim, _load("timing_queued_h200.json"))

@@ -49,6 +49,9 @@ WIDTH, HEIGHT = 1024, 768
 BLOCK = 64
 DF_KERNELS = ("while_while", "if_if", "speculative_1", "speculative_2", "speculative_3", "persistent",
               "dynamic_fetch_warp", "dynamic_fetch_25", "dynamic_fetch_50", "dynamic_fetch_75")
+# the kernels with postpone slots (the speculative step and its vote: port_warp_vote)
+SPECULATIVE = {"speculative_1", "speculative_2", "speculative_3", "dynamic_fetch_warp", "dynamic_fetch_25",
+               "dynamic_fetch_50", "dynamic_fetch_75"}
 PERSISTENT = {"persistent", "dynamic_fetch_warp", "dynamic_fetch_25", "dynamic_fetch_50", "dynamic_fetch_75"}
 # batch-tracing variant -> CUDA leaf-collection kernel (None: one thread per active ray)
 BATCH = {"batch": "batch_collect", "batch_warp": "batch_collect_fetch0", "batch_25": "batch_collect_fetch8",
@@ -80,6 +83,11 @@ PORT_TRIANGLE_TEST = True
 # (`simulate --no-port-ray-setup --no-port-tris-reload` makes them)
 PORT_RAY_SETUP = True
 PORT_TRIS_RELOAD = True
+# and the speculative step's vote as the ports' __any_sync(__activemask(), ...) runs it (build_kernel's
+# port_warp_vote: VOTE.ANY R, PT, PT and WARPSYNC R before the vote, in the speculative and dynamic-fetch
+# kernels). Adopted on 2026-12-24 evening: those records say "port_warp_vote": true; the records before are
+# timing_simulated_pre_vote.json (`simulate --no-port-warp-vote` makes them)
+PORT_WARP_VOTE = True
 # the committed measurement of batch tracing ran gpu_kernels.cu's earlier leaf collection, the while-while
 # loop batch.py had before its fix (append in the step that reaches a leaf); the port now has batch.py's
 # loop, but until it is measured again batch tracing is not re-simulated (set True with a new measurement)
@@ -1039,7 +1047,7 @@ def simulate_one(args) -> tuple:
     else:
         orig = DF.build_kernel(kernel, two_operand_minmax=TWO_OPERAND_MINMAX, port_schedule=PORT_SCHEDULE,
                                port_triangle_test=PORT_TRIANGLE_TEST, port_ray_setup=PORT_RAY_SETUP,
-                               port_tris_reload=PORT_TRIS_RELOAD)
+                               port_tris_reload=PORT_TRIS_RELOAD, port_warp_vote=PORT_WARP_VOTE)
         prog = _relabel_memory(orig)
         bps = meas["blocks_per_sm"][kernel]
         cfg = scaled_preset(gpu_name, n_sm, bps, orig.n_regs).with_(**overrides)
@@ -1057,6 +1065,7 @@ def simulate_one(args) -> tuple:
             "two_operand_minmax": TWO_OPERAND_MINMAX, "port_schedule": PORT_SCHEDULE, "port_triangle_test": PORT_TRIANGLE_TEST,
             **({"port_ray_setup": True} if PORT_RAY_SETUP else {}),
             **({"port_tris_reload": True} if PORT_TRIS_RELOAD and kernel not in BATCH else {}),
+            **({"port_warp_vote": True} if PORT_WARP_VOTE and kernel in SPECULATIVE else {}),
             "config": {k: cfg.to_dict()[k] for k in ("alu_lanes_per_scheduler", "l2_bank_bytes_per_cycle",
                                                       "dram_bytes_per_cycle", "registers_per_sm", "mshrs_per_sm",
                                                       "const_latency", "taken_branch_latency",
@@ -1341,15 +1350,16 @@ def write_doc_block(doc, begin: str, end: str, block: str) -> None:
 
 
 def adoption_rows(measured: dict, ncu: dict, after: dict, before: dict, n_sm=COMPARED_SMS,
-                  queued: dict | None = None) -> list[dict]:
+                  queued: dict | None = None, extra_groups=()) -> list[dict]:
     """The comparison before (`before`: the simulated records of the study's step order on the presets
     without the measured costs) and after adopting the port's step order and the costs, per group of
     configurations: within 15% of the measured speed (by events, over ncu's kernel duration and, with
-    `queued`, without the launch latency) and the median signed error."""
+    `queued`, without the launch latency) and the median signed error. extra_groups: more (name, row
+    predicate) pairs."""
     cb, ca = compare(measured, ncu, before, n_sm, queued), compare(measured, ncu, after, n_sm, queued)
     groups = [("all", lambda r: True), ("depth-first", lambda r: r["kernel"] not in BATCH),
               ("batch tracing", lambda r: r["kernel"] in BATCH)] + \
-        [(f"generation {g}", lambda r, g=g: r["generation"] == g) for g in GENERATIONS]
+        [(f"generation {g}", lambda r, g=g: r["generation"] == g) for g in GENERATIONS] + list(extra_groups)
     out = []
     for name, sel in groups:
         rec = {"group": name}
@@ -1387,6 +1397,32 @@ def adoption_markdown(rows: list[dict]) -> str:
         lines.append(f"| {r['group']} | {b['within_15pct']} / {a['within_15pct']} of {a['configs']} | "
                      f"{b['median_error']:+.1%} / {a['median_error']:+.1%} | {kt} |" + q)
     return "\n".join(lines)
+
+
+VOTE_DOC_BEGIN, VOTE_DOC_END = "<!-- warp-vote:begin -->", "<!-- warp-vote:end -->"
+
+
+def warp_vote_markdown(measured: dict, ncu: dict, after: dict, before: dict, queued: dict, n_sm=COMPARED_SMS) -> str:
+    """The port's warp vote adopted (build_kernel's port_warp_vote): before / after per group, the
+    speculative kernels by generation, their instruction ratio to the GPU's, and the rankings."""
+    spec = [(f"speculative and dynamic fetch, generation {g}", lambda r, g=g: r["kernel"] in SPECULATIVE
+             and r["generation"] == g) for g in GENERATIONS]
+    rows = adoption_rows(measured, ncu, after, before, n_sm, queued, spec)
+    cb, ca = compare(measured, ncu, before, n_sm, queued), compare(measured, ncu, after, n_sm, queued)
+    ratio = {tag: float(np.median([r["measured"]["warp_insts"] / r["simulated"]["warp_insts"] for r in c["rows"]
+                                   if r["kernel"] in SPECULATIVE and "warp_insts" in r["measured"]]))
+             for tag, c in (("before", cb), ("after", ca))}
+    rb, ra = ranking_reproducibility(measured, before, queued, n_sm), ranking_reproducibility(measured, after, queued, n_sm)
+    same = {tag: (sum(v["same_fastest"] for v in c["summary"]["ranking"].values()), c["summary"]["same_fastest_queued"])
+            for tag, c in (("before", cb), ("after", ca))}
+    return "\n".join([adoption_markdown(rows), "",
+                      f"The GPU executes {ratio['before']:.3f}x / {ratio['after']:.3f}x the simulated warp instructions of "
+                      "the speculative and dynamic-fetch kernels (median over their profiled configurations, before / "
+                      f"after). The same fastest kernel per scene-generation: by events {same['before'][0]} / "
+                      f"{same['after'][0]} of 6, by the transferred queued speed {same['before'][1]} / {same['after'][1]}, "
+                      f"where the card's three measurements agree {rb['same_fastest_where_decidable']} / "
+                      f"{ra['same_fastest_where_decidable']} of {ra['decidable']}; the simulated fastest within the band "
+                      f"{rb['simulated_in_band']} / {ra['simulated_in_band']} of 6."])
 
 
 PHASES = ("collect", "compact", "intersect")
@@ -1775,7 +1811,7 @@ def report_markdown(measured: dict, ncu: dict, simulated: dict, n_sm=COMPARED_SM
 
 
 def main(argv=None) -> int:
-    global PORT_RAY_SETUP, PORT_TRIS_RELOAD  # simulate's switches set them for its worker processes
+    global PORT_RAY_SETUP, PORT_TRIS_RELOAD, PORT_WARP_VOTE  # simulate's switches set them for its worker processes
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = ap.add_subparsers(dest="cmd", required=True)
     p = sub.add_parser("pack")
@@ -1820,6 +1856,8 @@ def main(argv=None) -> int:
                    help="the ports' 1/d (PORT_RAY_SETUP, the default)")
     p.add_argument("--port-tris-reload", action=argparse.BooleanOptionalAction, default=PORT_TRIS_RELOAD,
                    help="the depth-first ports' triangle-pointer reload (PORT_TRIS_RELOAD, the default)")
+    p.add_argument("--port-warp-vote", action=argparse.BooleanOptionalAction, default=PORT_WARP_VOTE,
+                   help="the speculative step's active-mask vote and warp sync (PORT_WARP_VOTE, the default)")
     p = sub.add_parser("table")
     p.add_argument("measured")
     p.add_argument("ncu")
@@ -1847,7 +1885,8 @@ def main(argv=None) -> int:
     elif a.cmd == "ncu-parse":
         ncu_parse(a.csv, a.manifest, a.out)
     elif a.cmd == "simulate":
-        PORT_RAY_SETUP, PORT_TRIS_RELOAD = a.port_ray_setup, a.port_tris_reload  # the worker processes fork with them
+        PORT_RAY_SETUP, PORT_TRIS_RELOAD, PORT_WARP_VOTE = a.port_ray_setup, a.port_tris_reload, a.port_warp_vote
+        # (the worker processes fork with them)
         overrides = parse_sets(a.set)
         from simt_sim.config import H100
         H100.with_(**overrides)  # an unknown field or a bad value fails here, not in the workers

@@ -404,6 +404,10 @@ class KernelBuilder:
     def nop(self):
         self._emit("nop")
 
+    def warpsync(self, mask: Reg):
+        """CUDA's __syncwarp(mask) / sm_90's WARPSYNC: timing only (latency class sync)."""
+        self._emit("warpsync", a=mask)
+
     # -- finishing --------------------------------------------------------------------------------
     def build(self) -> Program:
         if self._loops:

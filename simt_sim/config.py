@@ -56,7 +56,7 @@ FIELD_RULES = {
     "shared_per_sm": ("int", 0), "shared_alloc_unit": ("int", POSITIVE), "simt_stack_depth": ("int", POSITIVE),
     "alu_latency": ("int", 1), "mul_latency": ("int", 1), "sfu_latency": ("int", 1), "branch_latency": ("int", 1),
     "taken_branch_latency": ("int", 0), "divergent_branch_latency": ("int", 0), "const_latency": ("int", 0),
-    "branch_issue_delay": ("int", 0),
+    "branch_issue_delay": ("int", 0), "warpsync_latency": ("int", 1),
     "barrier_latency": ("int", 1), "shared_latency": ("int", 1), "shared_atomic_cycles": ("int", 0),
     "shared_banks": ("int", POSITIVE),
     "core_mhz": ("number", POSITIVE), "l2_mhz": ("number", POSITIVE),  # l2_mhz may also be None
@@ -145,6 +145,9 @@ class GPUConfig:
     # ldparam (a kernel parameter from the constant bank); 0: alu_latency (the H100 and H200 presets: the
     # dependent LDC the device measured, 34 cycles, docs/hardware_correlation.md)
     const_latency: int = 0
+    # a warp's next issue after a warpsync (latency class sync): nvcc's stall count after sm_90's WARPSYNC
+    # (7 in the speculative ports, results/h100/sass_control.json.gz); 1: no wait beyond the issue
+    warpsync_latency: int = 1
     barrier_latency: int = 4
     shared_latency: int = 50
     shared_atomic_cycles: int = 4
@@ -393,6 +396,9 @@ H100 = GPUConfig(
     # occupancy_simulated_study_step.json "branch_calibration"), and its per-lane trip counts by divergent 20
     # (fit error 0.0002; the loop ran on the H200, the same GH100 SM)
     const_latency=34, taken_branch_latency=14, divergent_branch_latency=20,
+    # WARPSYNC: the stall count nvcc writes after it in the speculative ports' step (7 cycles before the
+    # vote that follows; sass_control.py decode of the device-built cubin, results/h100/sass_control.json.gz)
+    warpsync_latency=7,
     core_mhz=1980.0, dram_mhz=2619.0,  # boost clock; HBM3 5120-bit: 3.35 TB/s [NV-H]
     # L1 in 32-B lines: Volta+ L1 tags 128-B lines but fills and returns 32-B sectors; a request costs its
     # scheduler's load/store unit one cycle per sector, i.e. 4 sectors (128 B) per SM cycle, as measured on the

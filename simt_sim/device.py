@@ -224,6 +224,7 @@ class Device:
             fcfg[K.FC_LAT_DIVERGE] = cfg.divergent_branch_latency or cfg.branch_latency
             fcfg[K.FC_LAT_CONST] = cfg.const_latency or cfg.alu_latency
             fcfg[K.FC_BRANCH_DELAY] = cfg.branch_issue_delay
+            fcfg[K.FC_LAT_SYNC] = cfg.warpsync_latency
             fcfg[K.FC_II_ALU] = 32.0 / cfg.alu_lanes_per_scheduler
             fcfg[K.FC_II_SFU] = 32.0 / cfg.sfu_lanes_per_scheduler
             fcfg[K.FC_II_LDST] = 32.0 / cfg.ldst_lanes_per_scheduler
@@ -252,7 +253,7 @@ class Device:
         else:
             # functional-only: every instruction completes in one cycle, no hierarchy
             for i in (K.FC_LAT_ALU, K.FC_LAT_MUL, K.FC_LAT_SFU, K.FC_LAT_CTRL, K.FC_LAT_MEM_FUNCTIONAL, K.FC_BAR_LAT,
-                      K.FC_LAT_TAKEN, K.FC_LAT_DIVERGE, K.FC_LAT_CONST):
+                      K.FC_LAT_TAKEN, K.FC_LAT_DIVERGE, K.FC_LAT_CONST, K.FC_LAT_SYNC):
                 fcfg[i] = 1.0
             fcfg[K.FC_DRAM_BPC] = 1.0
 

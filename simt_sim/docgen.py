@@ -52,6 +52,7 @@ FIELD_DOCS: dict[str, tuple[str, str]] = {
     "branch_issue_delay": ("core cycles", "a guarded `bra` issues at least this long after its warp's previous instruction (nvcc's control codes before sm_90 branches); 0: off"),
     "taken_branch_latency": ("core cycles", "a warp's next issue after a `bra` that all its active lanes take; 0: `branch_latency`"),
     "divergent_branch_latency": ("core cycles", "a warp's next issue after a `bra` that splits it; 0: `branch_latency`"),
+    "warpsync_latency": ("core cycles", "a warp's next issue after a `warpsync` (latency class sync; its mask has always converged under the IPDOM stack)"),
     "const_latency": ("core cycles", "`ldparam` (latency class const: a kernel parameter from the constant bank); 0: `alu_latency`"),
     "barrier_latency": ("core cycles", "a warp's next issue is at least this long after it arrives at a barrier and after the release"),
     "shared_latency": ("core cycles", "shared-memory load latency without conflicts"),

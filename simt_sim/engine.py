@@ -461,6 +461,8 @@ def execute_warp_op(op, d, a, b, b_imm, immu, imm, g, mask, sm, cycle, icfg, pro
     and kernel parameters. Returns (known opcode, wrote a predicate)."""
     regs_u = warps.regs_u
     preds = warps.preds
+    if op == isa.OP_WARPSYNC:  # its lanes have converged (the IPDOM stack): timing only (issue_instruction)
+        return True, False
     if op == isa.OP_LDPARAM:
         pv = prog.params[imm]
         for lane in range(32):
@@ -1010,6 +1012,9 @@ def issue_instruction(g, top, pc, kind, sm, s, q, cycle, n_issue_this, sample, t
             lat = fcfg[K.FC_LAT_CONST]
         elif lat_class == isa.LAT_MUL:
             lat = fcfg[K.FC_LAT_MUL]
+        elif lat_class == isa.LAT_SYNC:  # warpsync writes nothing: the warp's next issue waits instead
+            issue_lat = fcfg[K.FC_LAT_SYNC]
+            return next_pc, issue_lat, kind, True
         else:
             lat = fcfg[K.FC_LAT_SFU]
         ready_at = cycle + np.int64(lat)
@@ -1208,7 +1213,7 @@ def simulate(prog, icfg, fcfg, warps, blocks, sch, ms, ctrs, scr):
                     # slot. The unit may take it if it frees within the slot: a 24-lane unit
                     # behind a 2-cycle slot (GT540M) takes 1.5 warps per slot.
                     nkind = op_kind[npc]
-                    if dual and n_issue_this == 1 and kind != isa.KIND_CTRL and t_dep <= cycle and \
+                    if dual and n_issue_this == 1 and kind != isa.KIND_CTRL and t_dep <= cycle and issue_lat <= 1.0 and \
                             nkind != isa.KIND_CTRL and sched_busy[sm, s] <= cycle and \
                             unit_free[sm, s, op_unit[npc]] < cycle + issue_interval and \
                             not (nkind == isa.KIND_MEM and kind == isa.KIND_MEM) and \

@@ -22,8 +22,8 @@ FLAG_B_IMM = 1  # operand b is the immediate in F_IMM instead of a register
 # ---- units and latency classes (indices into GPUConfig arrays) ---------------------------
 UNIT_ALU, UNIT_SFU, UNIT_LDST, UNIT_CTRL = range(4)
 UNIT_NAMES = ("alu", "sfu", "ldst", "ctrl")
-LAT_ALU, LAT_MUL, LAT_SFU, LAT_CTRL, LAT_MEM, LAT_CONST = range(6)
-LAT_NAMES = ("alu", "mul", "sfu", "ctrl", "mem", "const")
+LAT_ALU, LAT_MUL, LAT_SFU, LAT_CTRL, LAT_MEM, LAT_CONST, LAT_SYNC = range(7)
+LAT_NAMES = ("alu", "mul", "sfu", "ctrl", "mem", "const", "sync")
 
 # ---- memory modifiers (packed into F_MOD) --------------------------------------------------
 SPACE_GLOBAL, SPACE_LOCAL, SPACE_SHARED, SPACE_RO = range(4)
@@ -150,6 +150,9 @@ def _rows() -> list[Op]:
         Op(76, "shfl.xor", ("d", "a", "b?"), A, LAT_ALU, doc="d = a of lane (lane ^ b)"),
         Op(77, "s2r", ("d", "sr"), A, LAT_ALU, doc="d = special register"),
         Op(78, "ldparam", ("d", "i"), A, LAT_CONST, doc="d = kernel parameter word i (constant bank)"),
+        Op(79, "warpsync", ("a",), A, LAT_SYNC, doc="wait until the lanes of mask a have converged (the IPDOM "
+           "stack has reconverged them already: no effect on values); the warp's next instruction issues "
+           "`warpsync_latency` cycles later"),
     ]
     code = 80
     for space in (SPACE_GLOBAL, SPACE_LOCAL, SPACE_SHARED, SPACE_RO):
@@ -210,7 +213,8 @@ assert all((op.unit == UNIT_LDST) == (OP_LD_FIRST <= op.code < OP_MEM_END) for o
 KIND_INVALID, KIND_ALU, KIND_PRED, KIND_WARP, KIND_MEM, KIND_CTRL = -1, 0, 1, 2, 3, 4
 KIND_NAMES = ("alu", "predicate", "warp", "memory", "control")
 _PRED_OPS = {"isetp", "usetp", "fsetp", "pand", "por", "pxor", "pnot", "pset"}
-_WARP_OPS = {"vote.any", "vote.all", "ballot", "shfl.idx", "shfl.up", "shfl.down", "shfl.xor", "s2r", "ldparam"}
+_WARP_OPS = {"vote.any", "vote.all", "ballot", "shfl.idx", "shfl.up", "shfl.down", "shfl.xor", "s2r", "ldparam",
+             "warpsync"}
 
 
 def op_kind(op: Op) -> int:

@@ -194,7 +194,8 @@ _SHFL = {
     "shfl.xor": lambda lane, k: lane ^ (k & 31),
 }
 _CONTROL = ("bra", "ssy", "brk", "cont", "exit", "bar", "nop")
-_OTHER = ("sel", "isetp", "usetp", "fsetp", "pnot", "pset", "vote.any", "vote.all", "ballot", "s2r", "ldparam")
+_OTHER = ("sel", "isetp", "usetp", "fsetp", "pnot", "pset", "vote.any", "vote.all", "ballot", "s2r", "ldparam",
+          "warpsync")
 
 
 def implemented_ops() -> set[str]:
@@ -494,6 +495,8 @@ class _Launch:
             return
         elif name == "pset":
             preds[d] = np.where(emask, row[isa.F_IMM] != 0, preds[d])
+            return
+        elif name == "warpsync":  # the lanes are converged (the IPDOM stack): nothing to do
             return
         elif name in ("vote.any", "vote.all"):
             voting = preds[row[isa.F_A]][emask]

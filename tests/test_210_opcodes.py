@@ -634,6 +634,22 @@ def test_2119_nop_does_nothing_but_counts(backend):
     executed(run, prog, "nop")
 
 
+@covers("warpsync")
+def test_2120_warpsync_changes_no_value_but_counts(backend):
+    b = KernelBuilder("warpsync")
+    lane = b.s2r("laneid")
+    x = b.mov(7)
+    with b.if_(b.isetp("lt", lane, 20)):  # 20 lanes: the mask of the lanes that run it
+        mask = b.ballot(b.pset(True))
+        b.warpsync(mask)
+        b.iadd(x, mask, out=x)
+    b.st("global", b.imad(lane, 4, b.param("out")), x)
+    prog = b.build()
+    run = run_on(backend, prog, out_words=32)
+    assert list(run.out(32)) == [7 + (1 << 20) - 1] * 20 + [7] * 12
+    executed(run, prog, "warpsync")
+
+
 def test_2100_every_opcode_row_has_a_test_and_golden_semantics():
     # a new row of isa.OPS fails here until it gets a test above and semantics in simt_sim/naive.py
     rows = [op.name for op in isa.OPS]

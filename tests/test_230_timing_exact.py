@@ -235,6 +235,29 @@ def test_2312_nop_is_timed_as_an_alu_instruction():
     assert out_array(dev, a, 1)[0] == 5
 
 
+def test_2320_warpsync_holds_the_warps_next_issue():
+    # warpsync is latency class sync: the warp's next instruction issues warpsync_latency cycles after it.
+    # m = mov -1; x = m + 1 waits for m, so c0 = clock (X) finds m ready; warpsync m at X+1; c1 = clock
+    # at X+1+L: c1 - c0 = 1 + L, L = 1 (the default: no wait beyond the issue) or 7 (the H100 preset's,
+    # nvcc's stall count after WARPSYNC on sm_90)
+    def gap(config):
+        b = KernelBuilder("warpsync_gap")
+        out = b.param("out")
+        m = b.mov(-1)
+        b.iadd(m, 1)
+        c0 = b.s2r("clock")
+        b.warpsync(m)
+        c1 = b.s2r("clock")
+        b.st("global", out, b.isub(c1, c0))
+        st, dev, a = launch(b.build(), config=config, out_words=1)
+        return int(out_array(dev, a, 1)[0])
+
+    assert T1.warpsync_latency == 1 and gap(T1) == 2
+    assert gap(T1.with_(warpsync_latency=7)) == 8
+    from simt_sim.config import H100
+    assert H100.warpsync_latency == 7
+
+
 def _iadd_program():
     b = KernelBuilder("unknown_op")
     lane = b.s2r("laneid")

@@ -503,3 +503,35 @@ def test_632_port_tris_reload_is_the_same_traversal(kernel):
     assert np.array_equal(runs[0][0], runs[1][0]) and np.array_equal(runs[0][1], runs[1][1])
     if kernel == "while_while":
         assert runs[0][2] == runs[1][2] > 0
+
+
+@pytest.mark.parametrize("kernel", ["speculative_1", "dynamic_fetch_50"])
+def test_633_port_warp_vote_is_the_same_traversal(kernel):
+    """build_kernel(..., port_warp_vote=True): the speculative step's vote as the port's
+    __any_sync(__activemask(), ...) runs on sm_90 (VOTE.ANY R, PT, PT; WARPSYNC R; the vote): a ballot of
+    a true predicate and a mov reading it right before the vote.any, the true predicate set once in the
+    fetch region. 3 instructions more in all (pset + ballot + mov), 2 of them per step, the same hits and
+    the same steps lane for lane on a persistent-free kernel; while-while (no postpone slots) is unchanged."""
+    args = (True, True, True, True, True)  # two-operand min/max, the port's step, test, ray setup, reload
+    progs = [DF.build_kernel(kernel, *args, port_warp_vote=v) for v in (False, True)]
+    assert len(progs[1].instructions()) - len(progs[0].instructions()) == 3
+    count = (lambda p, region: sum(p.regions[i.region] == region for i in p.instructions()))  # noqa: E731
+    assert count(progs[1], "traversal") - count(progs[0], "traversal") == 2
+    assert count(progs[1], "fetch") - count(progs[0], "fetch") == 1
+    ops = [i.op for i in progs[1].instructions()]
+    v = ops.index("vote.any")
+    assert ops[v - 2:v + 2] == ["ballot", "mov", "vote.any", "brk"]
+    ww = [DF.build_kernel("while_while", *args, port_warp_vote=x) for x in (False, True)]
+    assert [i.op for i in ww[0].instructions()] == [i.op for i in ww[1].instructions()]
+    work = _work("default")
+    gen = work.rays(0, 2)
+    runs = []
+    for prog in progs:
+        run, _ = _trace_checked(kernel, prog, work, gen, None, "port_warp_vote")
+        step = _first_pc(prog, "ld.ro.v4", "traversal", imm=0)
+        vote = _first_pc(prog, "vote.any", "traversal")
+        runs.append((run.tri, run.t.view(np.uint32), int(run.stats.per_pc["thread_insts"][step]),
+                     int(run.stats.per_pc["warp_insts"][vote])))
+    assert np.array_equal(runs[0][0], runs[1][0]) and np.array_equal(runs[0][1], runs[1][1])
+    if kernel == "speculative_1":  # fixed warps: the same steps and votes
+        assert runs[0][2:] == runs[1][2:] and runs[0][3] > 0

@@ -106,6 +106,8 @@ class _Ray:
         self.stride_reloaded = False  # inside the port's step: the global stack's stride re-read per use
         self.triangle_test = "study"  # or the port's (TRIANGLE_TESTS, _intersect_leaf)
         self.port_ray_setup = False  # 1/d as the port's SASS computes it (derive_ray_registers)
+        self.port_warp_vote = None  # a true predicate (SASS's PT) where the speculative step's vote runs as
+        # the port's SASS does (_postpone; build_kernel's port_warp_vote)
 
 
 def _setup_ray(b: KernelBuilder, r: _Ray, ray_index: Reg, stack_base: int, guard=None):
@@ -474,7 +476,13 @@ def _postpone(b: KernelBuilder, r: _Ray):
     with b.scope():
         has_room = b.isetp("ge", r.slots[-1], 0)
         _park_leaf(b, r, b.pand(b.isetp("lt", r.node, 0), has_room))
-        need_leaf = b.vote_any(b.isetp("ge", r.slots[0], 0))
+        want = b.isetp("ge", r.slots[0], 0)
+        if r.port_warp_vote is not None:
+            # the port's __any_sync(__activemask(), ...): VOTE.ANY R, PT, PT (the active mask), WARPSYNC R
+            # (a read of it), then the vote
+            active = b.ballot(r.port_warp_vote)
+            b.warpsync(active)
+        need_leaf = b.vote_any(want)
         b.break_(guard=~need_leaf)
 
 
@@ -526,7 +534,7 @@ def _traverse(b: KernelBuilder, r: _Ray, nodes: Reg, tris: Reg, spec: KernelSpec
 
 def build_kernel(spec: KernelSpec | str, two_operand_minmax: bool = False, port_schedule: bool = False,
                  port_triangle_test: bool = False, port_ray_setup: bool = False,
-                 port_tris_reload: bool = False) -> Program:
+                 port_tris_reload: bool = False, port_warp_vote: bool = False) -> Program:
     """The kernel's program. two_operand_minmax: the slab test without 3-operand min/max, as
     nvcc compiles it for Volta and later; port_schedule (needs two_operand_minmax): the inner step
     in the order nvcc schedules the CUDA port for sm_90 (_port_inner_step, with the kernel's
@@ -536,7 +544,8 @@ def build_kernel(spec: KernelSpec | str, two_operand_minmax: bool = False, port_
     port_ray_setup (needs two_operand_minmax): the ray's 1/d as the port's SASS computes it, three
     _port_reciprocal one after another (derive_ray_registers), the same values. port_tris_reload (needs
     port_triangle_test): the triangle pointer re-read from the constant bank per triangle where the
-    kernel's port does (PORT_TRIS_RELOAD)."""
+    kernel's port does (PORT_TRIS_RELOAD). port_warp_vote: the speculative step's vote as the port's
+    __any_sync(__activemask(), ...) runs (_postpone: the active mask voted and read first)."""
     if isinstance(spec, str):
         if spec not in KERNELS:
             raise ValueError(f"unknown kernel {spec!r}; choose one of {sorted(KERNELS)}")
@@ -557,6 +566,9 @@ def build_kernel(spec: KernelSpec | str, two_operand_minmax: bool = False, port_
     if port_tris_reload:
         r.triangle_test = {"early": "port_reloaded_early", "after": "port_reloaded"}[PORT_TRIS_RELOAD[spec.name]]
     r.port_ray_setup = port_ray_setup
+    if port_warp_vote and spec.postpone > 0:
+        with b.region("fetch"):
+            r.port_warp_vote = b.pset(True)  # once: SASS's PT costs no instruction
     if not spec.persistent:
         with b.region("fetch"):
             ray_index = b.global_thread_id()

@@ -1072,7 +1072,7 @@ def simulate_one(args) -> tuple:
                                                       "divergent_branch_latency", "l2_hit_latency",
                                                       "dram_latency", "l1_load_cycles_per_word",
                                                       "l1_vector_load_latency", "l1_load_group_latency",
-                                                      "l1_data_stage_pipelined")},
+                                                      "l1_data_stage_pipelined", "warpsync_latency")},
             **({"overrides": overrides} if overrides else {}),
             "blocks_per_sm": occ["blocks_per_sm"], "theoretical_occupancy": occ["theoretical_occupancy"],
             "registers_sim": max(p.n_regs for p in origs), "sim_wall_s": time.time() - t0} | extra
@@ -1646,7 +1646,8 @@ def batch_phase_markdown(rows: list[dict]) -> str:
 
 def report_markdown(measured: dict, ncu: dict, simulated: dict, n_sm=COMPARED_SMS, before: dict | None = None,
                     previous: dict | None = None, queued: dict | None = None, ports: dict | None = None,
-                    warp_states: dict | None = None, ports_queued: dict | None = None) -> str:
+                    warp_states: dict | None = None, ports_queued: dict | None = None,
+                    pre_vote: dict | None = None) -> str:
     """The generated block of docs/hardware_correlation.md: targets, rankings, the side-by-side
     table and the whole card against 8 SMs, all from the committed JSON; with `before` (the records
     from before the port's step order and the measured costs were adopted), the change per group;
@@ -1655,7 +1656,9 @@ def report_markdown(measured: dict, ncu: dict, simulated: dict, n_sm=COMPARED_SM
     (the records from before the L1 data stage), that change (its queued columns from `ports_queued`, the
     record it was adopted with, where given); with `warp_states` (whole-card records
     whose warp states were sampled on the grid, timing_simulated_warp_states.json), the stall table's
-    simulated side from them."""
+    simulated side from them; with `pre_vote` (the records before the ports' warp vote,
+    timing_simulated_pre_vote.json), the L1 data stage's table ends at them, and the old sampling rule's
+    shares beside the grid ones come from them (all 84 were sampled by the old rule)."""
     cmp = compare(measured, ncu, simulated, n_sm, queued)
     s = cmp["summary"]
     rr = ranking_reproducibility(measured, simulated, queued, n_sm) \
@@ -1733,10 +1736,12 @@ def report_markdown(measured: dict, ncu: dict, simulated: dict, n_sm=COMPARED_SM
                 adoption_markdown(adoption_rows(measured, ncu, after, previous, n_sm))]
     if ports is not None:
         out += ["", "Before and after the L1 data stage (`timing_simulated_ports.json` against "
-                "`timing_simulated.json`; the speed by CUDA events, as measured, and over ncu's kernel duration"
+                f"`{'timing_simulated_pre_vote.json' if pre_vote is not None else 'timing_simulated.json'}`; the "
+                "speed by CUDA events, as measured, and over ncu's kernel duration"
                 + (f"; without the launch latency from measure-queued on the {(ports_queued or queued)['device']}"
                    if (ports_queued or queued) else "") + "):", "",
-                adoption_markdown(adoption_rows(measured, ncu, simulated, ports, n_sm, ports_queued or queued))]
+                adoption_markdown(adoption_rows(measured, ncu, pre_vote if pre_vote is not None else simulated, ports,
+                                                n_sm, ports_queued or queued))]
     if any(r["kernel"] in BATCH for r in cmp["rows"]) and not all(r["kernel"] in BATCH for r in cmp["rows"]):
         # the depth-first kernels alone (batch rows may come from an older simulation: each record says)
         d = compare(measured, ncu, {k: v for k, v in simulated.items() if k.split("@")[0].split("/")[2] not in BATCH},
@@ -1757,15 +1762,20 @@ def report_markdown(measured: dict, ncu: dict, simulated: dict, n_sm=COMPARED_SM
             "Warp stall reasons, share of warp cycles (GPU: ncu `smsp__warps_issue_stalled_*`, grouped as in "
             "docs/metrics.md; simulator: warp states sampled every 16 cycles"
             + (", from `timing_simulated_warp_states.json`, the same configurations rerun after the samples were put "
-               "on a grid (2026-12-24: same cycles; the records of `timing_simulated.json` were sampled at every "
-               "visit that issued nothing too, which over-weighted stalls; old shares in parentheses)"
-               if warp_states else "") + "), while-while and dynamic fetch 50%:", "",
+               "on a grid (2026-12-24: same cycles; the records of `"
+               + ("timing_simulated_pre_vote.json" if pre_vote is not None else "timing_simulated.json")
+               + "` were sampled at every visit that issued nothing too, which over-weighted stalls; old shares in "
+               "parentheses" + ("; the speculative and dynamic-fetch rows with the ports' warp vote since the "
+                                "evening, their old shares from the records before it" if pre_vote is not None else "")
+               + ")" if warp_states else "") + "), while-while and dynamic fetch 50%:", "",
             "| configuration | GPU top three | memory GPU / sim | scoreboard | unit busy | not selected | selected |",
             "|---|---|---:|---:|---:|---:|---:|"]
     for r in cmp["rows"]:
         if r["kernel"] not in ("while_while", "dynamic_fetch_50") or "stall_groups" not in r["measured"]:
             continue
         mg, sg = r["measured"]["stall_groups"], r["simulated"]["stall_groups"]
+        if pre_vote is not None and f"{r['config']}@{r.get('sim_n_sm', 0)}" in pre_vote:
+            sg = pre_vote[f"{r['config']}@{r.get('sim_n_sm', 0)}"]["stall_groups"]
         grid = (warp_states or {}).get(f"{r['config']}@{r.get('sim_n_sm', 0)}")
         top = ", ".join(f"{k} {v:.2f}" for k, v in r["measured"]["top_stalls"])
         groups = ("memory", "scoreboard", "unit_busy", "not_selected", "selected")
@@ -1906,19 +1916,24 @@ def main(argv=None) -> int:
                                 previous=load("timing_simulated_port_test.json"),
                                 queued=load("timing_queued_h100.json"), ports=load("timing_simulated_ports.json"),
                                 warp_states=load("timing_simulated_warp_states.json"),
-                                ports_queued=load("timing_queued_h200.json"))
+                                ports_queued=load("timing_queued_h200.json"),
+                                pre_vote=load("timing_simulated_pre_vote.json"))
         doc = ROOT / "docs" / "hardware_correlation.md"
         write_doc_block(doc, DOC_BEGIN, DOC_END, block)
         write_doc_block(doc, QUEUED_DOC_BEGIN, QUEUED_DOC_END, queued_card_markdown(queued_card_rows(
             load("timing_measured.json"), load("timing_ncu.json"), load("timing_simulated.json"),
             {"h100": load("timing_queued_h100.json"), "h200": load("timing_queued_h200.json")})))
+        write_doc_block(doc, VOTE_DOC_BEGIN, VOTE_DOC_END, warp_vote_markdown(
+            load("timing_measured.json"), load("timing_ncu.json"), load("timing_simulated.json"),
+            load("timing_simulated_pre_vote.json"), load("timing_queued_h100.json")))
         write_doc_block(doc, RANK_DOC_BEGIN, RANK_DOC_END, ranking_markdown(ranking_reproducibility(
             load("timing_measured.json"), load("timing_simulated.json"), load("timing_queued_h100.json"))))
         write_doc_block(doc, PHASE_DOC_BEGIN, PHASE_DOC_END,
                         batch_phase_markdown(batch_phase_rows(res / "ncu", load("timing_simulated.json"))))
         write_doc_block(doc, PIPE_DOC_BEGIN, PIPE_DOC_END,
                         pipelined_markdown(load("timing_measured.json"), load("timing_ncu.json"),
-                                           load("timing_simulated.json"), load("timing_simulated_pipelined.json"),
+                                           load("timing_simulated_pre_vote.json"),
+                                           load("timing_simulated_pipelined.json"),
                                            load("timing_queued_h200.json")))
         print(f"rewrote {doc}")
     return 0

@@ -32,8 +32,8 @@ import preset_bandwidth as PB  # noqa: E402
 # 6 scene-generations (1 before), 54 / 66 / 59 of 66 within the K, sectors-per-request and limiter
 # targets, 58 of 66 within 15% at the GPU's instruction count, 61 of 66 against ncu's kernel duration
 # (the CUDA events add the launch overhead: 10.3 us per launch, median)
-EXPECTED = {"within_15pct": 58, "same_fastest": 2, "wee_spr_limiter": (58, 66, 58), "pearson": 0.9906,
-            "per_instruction_within_15pct": 52, "kernel_time_within_15pct": 61}
+EXPECTED = {"within_15pct": 62, "same_fastest": 2, "wee_spr_limiter": (58, 66, 56), "pearson": 0.9904,
+            "per_instruction_within_15pct": 51, "kernel_time_within_15pct": 61}
 # and since 2026-12-24 02:00 the port's triangle test and the L2 hit latency of the footprint chase (284
 # cycles, was 378): the simulator got faster nearly everywhere, 65 -> 50 within 15% (the records with 378
 # and the study's triangle test are timing_simulated_l2_378.json, test_364); since 2026-12-24 05:45 the
@@ -41,7 +41,10 @@ EXPECTED = {"within_15pct": 58, "same_fastest": 2, "wee_spr_limiter": (58, 66, 5
 # kernel 1 -> 0 of 6, limiter verdicts 59 -> 57 (the records before: timing_simulated_port_test.json);
 # since 2026-12-24 08:20 the L1 data stage: 54 -> 58 within 15%, 55 -> 61 of 66 against ncu's kernel
 # duration, the same fastest kernel 0 -> 2 of 6, limiter 57 -> 58 (the records before:
-# timing_simulated_ports.json, test_368)
+# timing_simulated_ports.json, test_368); since 2026-12-24 evening the ports' warp vote in the 7 kernels with
+# postpone slots: 58 -> 62 within 15%, the same fastest kernel 2 -> 2 of 6 (Conference's primary rays gained,
+# its generation 2 lost), limiter 58 -> 56, Pearson 0.9906 -> 0.9904, at the GPU's instruction count 52 -> 51
+# (the records before: timing_simulated_pre_vote.json, test_389)
 
 
 def _load(name):
@@ -126,24 +129,26 @@ def test_334_table_and_summary_recomputed(cmp):
     row = next(r for r in cmp["rows"] if r["config"] == "sibenik/1/while_while")
     assert row["measured"]["event_minus_kernel_us_per_launch"] == pytest.approx(10.72, abs=0.05)
     assert s["median_event_overhead_us_per_launch"] == pytest.approx(10.32, abs=0.01)
-    # where the simulator is too fast: every primary-ray (generation 1) configuration (+8.2% to +33%;
-    # 8 of 28 within 15%); it is slower on 24 bounce-ray depth-first configurations, Sibenik's
-    # generations 2 and 3 (all 20) and four of Conference's generation 3 (-15.8% to 0%)
+    # where the simulator is too fast: every primary-ray (generation 1) configuration (+6.6% to +33%;
+    # 11 of 28 within 15%); it is slower on 25 bounce-ray depth-first configurations, Sibenik's
+    # generations 2 and 3 (all 20), four of Conference's generation 3 and its generation-2 speculative_3
+    # (-15.8% to 0%)
     err = {r["config"]: r["speed_error"] for r in cmp["rows"]}
     primary = {k: e for k, e in err.items() if k.split("/")[1] == "1"}
-    assert min(primary.values()) > 0.08 and sum(e <= 0.15 for e in primary.values()) == 8
+    assert min(primary.values()) > 0.065 and sum(e <= 0.15 for e in primary.values()) == 11
     # both corrections (the GPU's instruction count, ncu's kernel duration) leave the time per SASS
     # instruction: sibenik/1/while_while (+16.4% by events) +6.9% per instruction over the kernel time.
-    # Primary rays then agree within 15% in 20 of 22 profiled configurations; the memory-bound generations
+    # Primary rays then agree within 15% in 19 of 22 profiled (20 before the warp vote) configurations; the memory-bound generations
     # come out slow (the GPU's extra instructions hide behind its L1 stalls, so this measure overstates
     # their work)
     assert row["speed_error"] == pytest.approx(0.1644, abs=5e-4)
     assert row["speed_error_per_instruction_kernel_time"] == pytest.approx(0.0690, abs=5e-4)
     both = s["per_instruction_kernel_time_by_generation"]
-    assert [(v["within_15pct"], v["configs"]) for v in both.values()] == [(20, 22), (22, 22), (16, 22)]
-    assert both[1]["median"] == pytest.approx(0.0827, abs=5e-4) and both[3]["median"] == pytest.approx(-0.1211, abs=5e-4)
+    assert [(v["within_15pct"], v["configs"]) for v in both.values()] == [(19, 22), (22, 22), (18, 22)]
+    assert both[1]["median"] == pytest.approx(0.0953, abs=5e-4) and both[3]["median"] == pytest.approx(-0.1086, abs=5e-4)
     slower = sorted(k for k, e in err.items() if e <= 0)
-    assert len(slower) == 24 and all(k.startswith(("sibenik/2/", "sibenik/3/", "conference/3/")) for k in slower)
+    assert len(slower) == 25 and all(k.startswith(("sibenik/2/", "sibenik/3/", "conference/3/")) for k in slower
+                                     if k != "conference/2/speculative_3")
     assert sum(k.startswith("sibenik/") for k in slower) == 20 and not any("batch" in k for k in slower)
     assert min(err.values()) == pytest.approx(-0.1581, abs=5e-4)  # sibenik/3/if_if
 
@@ -153,7 +158,8 @@ def test_378_achieved_occupancy_as_ncu_counts_it(cmp):
     scheduler cycle that has one. The records' `achieved_occupancy` divides by every cycle of every SM
     (the engine's metric), so the drain and idle SMs lower it; over the schedulers' active fraction it
     is ncu's. Sibenik/1/while_while: 0.552 / 0.821 = 0.672 against the GPU's 0.623; Conference/1: 0.244
-    / 0.503 = 0.485 against 0.453. By that measure 63 of 66 are within 0.05 (22 over all cycles), the
+    / 0.503 = 0.485 against 0.453. By that measure 58 of 66 are within 0.05 (63 before the ports' warp
+    vote moved five speculative configurations by +0.002 to +0.006 across the line; 22 over all cycles), the
     simulated higher by 0.033 (median): the GPU's blocks wait about 440 cycles for a freed slot and
     start about 0.6 ns apart (test_383, test_328), the simulator's the cycle after."""
     recs = _load("timing_simulated.json")
@@ -164,7 +170,7 @@ def test_378_achieved_occupancy_as_ncu_counts_it(cmp):
     row = next(x for x in cmp["rows"] if x["config"] == "conference/1/while_while")
     assert round(row["simulated"]["achieved_occupancy"], 3) == 0.485 and round(row["measured"]["achieved_occupancy"], 3) == 0.453
     s = cmp["summary"]
-    assert (s["occupancy_within_005"], s["occupancy_elapsed_within_005"], s["occupancy_compared"]) == (63, 22, 66)
+    assert (s["occupancy_within_005"], s["occupancy_elapsed_within_005"], s["occupancy_compared"]) == (58, 22, 66)
     assert s["median_occupancy_diff"] == pytest.approx(0.033, abs=5e-4)
     # a record that carries the field takes it as it is
     assert G.active_occupancy({"achieved_occupancy_active": 0.5, "achieved_occupancy": 0.1, "active_fraction": 0.1}) == 0.5
@@ -230,14 +236,14 @@ def test_367_the_ports_ray_setup_and_triangle_pointer_reload_adopted():
 
 
 def test_368_the_l1_data_stage_adopted_and_the_launch_latency_taken_out():
-    """timing_simulated_ports.json (before) against timing_simulated.json: the L1 data stage on the whole
-    card. By events 54 -> 58 of 84 within 15% (median +11.2% -> +9.9%), over ncu's kernel time 55 -> 61 of
+    """timing_simulated_ports.json (before) against timing_simulated_pre_vote.json (the records after it,
+    until the ports' warp vote replaced 42 of them: test_389): the L1 data stage on the whole card. By events 54 -> 58 of 84 within 15% (median +11.2% -> +9.9%), over ncu's kernel time 55 -> 61 of
     66 (+5.3% -> +2.5%). Against the speed without the host's launch latency (measure-queued on the H200,
     the time per ray it saved taken from the H100's): 75 -> 79 of 84 within 15%, median +3.9% -> +0.6%;
     batch tracing 24 of 24 both times; primary rays 19 -> 26 of 28; Sibenik's generation 3 now too slow
     in places (28 -> 25 within 15% in generation 3)."""
     m, n, q = _load("timing_measured.json"), _load("timing_ncu.json"), _load("timing_queued_h200.json")
-    rows = {r["group"]: r for r in G.adoption_rows(m, n, _load("timing_simulated.json"),
+    rows = {r["group"]: r for r in G.adoption_rows(m, n, _load("timing_simulated_pre_vote.json"),
                                                    _load("timing_simulated_ports.json"), G.COMPARED_SMS, q)}
     within = {g: (r["before"]["within_15pct"], r["after"]["within_15pct"]) for g, r in rows.items()}
     assert within == {"all": (54, 58), "depth-first": (44, 45), "batch tracing": (10, 13), "generation 1": (6, 8),
@@ -259,7 +265,7 @@ def test_368_the_l1_data_stage_adopted_and_the_launch_latency_taken_out():
     assert all(0.89 <= q["configs"][k]["isolated"]["mrays_per_s"] / v["mrays_per_s"] <= 1.08
                for k, v in m["configs"].items())
     # the L1 stage's busy share against ncu's L1TEX throughput, primary rays: 0.15 -> 0.28 (GPU 0.27, median)
-    now, before = _load("timing_simulated.json"), _load("timing_simulated_ports.json")
+    now, before = _load("timing_simulated_pre_vote.json"), _load("timing_simulated_ports.json")
     prim = [k for k in n if not k.startswith("_") and k.split("/")[1] == "1"]
     gpu = float(np.median([n[k]["l1tex__throughput.avg.pct_of_peak_sustained_elapsed"] / 100 for k in prim]))
     assert gpu == pytest.approx(0.267, abs=0.005)
@@ -276,7 +282,8 @@ def test_336_docs_block_is_up_to_date():
                                  previous=_load("timing_simulated_port_test.json"),
                                  queued=_load("timing_queued_h100.json"), ports=_load("timing_simulated_ports.json"),
                                  warp_states=_load("timing_simulated_warp_states.json"),
-                                 ports_queued=_load("timing_queued_h200.json"))
+                                 ports_queued=_load("timing_queued_h200.json"),
+                                 pre_vote=_load("timing_simulated_pre_vote.json"))
     assert G.doc_block(text, G.DOC_BEGIN, G.DOC_END).strip() == expected.strip()
     rows = G.queued_card_rows(_load("timing_measured.json"), _load("timing_ncu.json"), _load("timing_simulated.json"),
                               {"h100": _load("timing_queued_h100.json"), "h200": _load("timing_queued_h200.json")})
@@ -291,7 +298,8 @@ def test_337_what_each_simulated_record_ran():
     batch.PORT_LOAD_SCHEDULE; the CUDA port has had the same leaf collection since its re-measurement);
     the ray-triangle test as the port's SASS runs it (port_triangle_test), the ports' ray setup
     (port_ray_setup) and, in the depth-first kernels, their triangle-pointer reload (port_tris_reload),
-    the footprint chase's L2 hit latency (284) and the L1 data stage (2026-12-24)."""
+    the footprint chase's L2 hit latency (284), the L1 data stage (2026-12-24) and, in the speculative and
+    dynamic-fetch kernels, the ports' warp vote (port_warp_vote, 2026-12-24 evening)."""
     m = _load("timing_measured.json")
     sim = _load("timing_simulated.json")
     assert G.BATCH_PORT_CURRENT and G.PORT_SCHEDULE and m["batch_measurement"]["measured_at"] == "2026-12-21 18:17:11"
@@ -305,6 +313,9 @@ def test_337_what_each_simulated_record_ran():
         # the ports' ray setup everywhere, their triangle-pointer reload in the depth-first kernels
         assert r["port_ray_setup"] is G.PORT_RAY_SETUP is True, base
         assert r.get("port_tris_reload") is (None if k in G.BATCH else True) and G.PORT_TRIS_RELOAD, base
+        # and, in the 7 kernels with postpone slots, the step's vote as the ports' __any_sync runs it
+        # (ballot, warpsync with the H100 preset's 7 cycles, vote; 2026-12-24 evening)
+        assert r.get("port_warp_vote") is (True if k in G.SPECULATIVE else None) and G.PORT_WARP_VOTE, base
         assert (r["config"]["l2_hit_latency"], r["config"]["dram_latency"]) == (284, 500), base
         assert {c: r["config"][c] for c in ("const_latency", "taken_branch_latency", "divergent_branch_latency")} \
             == {"const_latency": 34, "taken_branch_latency": 14, "divergent_branch_latency": 20}, base
@@ -436,9 +447,10 @@ def test_387_the_launch_latency_measured_on_the_h100():
     configurations validated, isolated and queued; the 10-us spin 20.3 us isolated, 13.0 us queued. Its
     isolated speeds are 0.977 of timing_measured.json's (median, 0.89-1.01: a repeated measurement three days
     later); queuing gained 1.062 (median, 1.012-1.348; the H200 1.034). The simulated speed against the
-    speed without the launch latency: 80 of 84 within 15% (median -2.0%) with the H100's saved time per ray
-    taken from timing_measured.json, 77 of 84 (+2.1%) against its own queued speeds; the H200's gave 79
-    (+0.6%) and 81 (-0.1%). The same fastest kernel: 1 of 6 with the H100's."""
+    speed without the launch latency (since the ports' warp vote, test_389): 79 of 84 within 15% (median
+    -2.3%) with the H100's saved time per ray taken from timing_measured.json, 77 of 84 (+1.5%) against its
+    own queued speeds; the H200's gave 80 (+0.3%) and 81 (-0.7%). The same fastest kernel: 1 of 6 with the
+    H100's."""
     m, n, sim = _load("timing_measured.json"), _load("timing_ncu.json"), _load("timing_simulated.json")
     q, q2 = _load("timing_queued_h100.json"), _load("timing_queued_h200.json")
     assert q["device"] == "NVIDIA H100 80GB HBM3" and q["clock_mhz"] == 1980.0 and len(q["configs"]) == 84
@@ -448,7 +460,8 @@ def test_387_the_launch_latency_measured_on_the_h100():
     iso = [q["configs"][k]["isolated"]["mrays_per_s"] / v["mrays_per_s"] for k, v in m["configs"].items()]
     assert float(np.median(iso)) == pytest.approx(0.977, abs=0.001) and 0.89 <= min(iso) and max(iso) <= 1.01
     s = G.compare(m, n, sim, G.COMPARED_SMS, q)["summary"]
-    assert (s["within_15pct_queued"], round(s["median_speed_error_queued"], 3)) == (80, -0.020)
+    # (80 of 84, -2.0%, before the ports' warp vote: test_389)
+    assert (s["within_15pct_queued"], round(s["median_speed_error_queued"], 3)) == (79, -0.023)
     assert s["queued_gain_median"] == pytest.approx(1.062, abs=5e-4) and s["same_fastest_queued"] == 1
     # the saved time per ray: sibenik/1/while_while 1 / (1 / 5574.1 - (1 / 5608.4 - 1 / 5995.6)) Mrays/s
     row = next(r for r in G.compare(m, n, sim, G.COMPARED_SMS, q)["rows"] if r["config"] == "sibenik/1/while_while")
@@ -460,7 +473,7 @@ def test_387_the_launch_latency_measured_on_the_h100():
     rows = {(r["card"], r["group"]): r for r in G.queued_card_rows(m, n, sim, {"h100": q, "h200": q2})}
     got = {k: (r["within_15pct_transfer"], round(r["median_error_transfer"], 3), r["within_15pct_direct"],
                round(r["median_error_direct"], 3)) for k, r in rows.items() if k[1] == "all"}
-    assert got == {("h100", "all"): (80, -0.020, 77, 0.021), ("h200", "all"): (79, 0.006, 81, -0.001)}
+    assert got == {("h100", "all"): (79, -0.023, 77, 0.015), ("h200", "all"): (80, 0.003, 81, -0.007)}
     # the kernel boundary on the H100: 1.90 / 2.01 / 2.85 / 9.30 us per back-to-back launch
     b = _load("block_boundary_measured_h100.json")
     assert b["device"] == "NVIDIA H100 80GB HBM3"
@@ -471,30 +484,64 @@ def test_388_how_far_the_card_ranks_its_own_kernels():
     """The H100's three measurements (events 2026-12-21; measure-queued's isolated and queued launches,
     2026-12-24) against each other and the simulator. Fastest per measurement, e.g. sibenik/2:
     speculative_1 by events, dynamic_fetch_warp isolated and queued; they agree only on the primary rays
-    (while_while, both scenes): 2 of 6, and the simulator names it on Sibenik only (Conference: speculative_1,
-    4359 against while_while's 4267 simulated Mrays/s, 2.1% ahead, where the card's queued 3845 / 3952 put it
-    2.7% behind). The band: 90% of |isolated / events speed over the scene-generation's median ratio - 1| is
-    within 3.0% (median 1.0%); 3845 / 3952 = 0.973 >= 1 - 0.030, so speculative_1 is within it there and
-    every scene-generation's simulated fastest lies in the band."""
+    (while_while, both scenes): 2 of 6, and the simulator names it on both since the ports' warp vote
+    (Conference: while_while 4267 against speculative_1's 4237 simulated Mrays/s; before it speculative_1's
+    4359 was 2.1% ahead, where the card's queued 3845 / 3952 put it 2.7% behind: test_389). The band: 90% of
+    |isolated / events speed over the scene-generation's median ratio - 1| is within 3.0% (median 1.0%);
+    3845 / 3952 = 0.973 >= 1 - 0.030, so speculative_1 is within it there, and every scene-generation's
+    simulated fastest lies in the band."""
     m, sim, q = _load("timing_measured.json"), _load("timing_simulated.json"), _load("timing_queued_h100.json")
     rr = G.ranking_reproducibility(m, sim, q)
     assert (round(rr["band"], 3), round(rr["median_rank_noise"], 3)) == (0.030, 0.010)
     assert rr["gpu_pairs_same_fastest"] == {"events/isolated": 2, "events/queued": 4, "isolated/queued": 4}
-    assert (rr["decidable"], rr["same_fastest_where_decidable"], rr["simulated_in_band"]) == (2, 1, 6)
+    assert (rr["decidable"], rr["same_fastest_where_decidable"], rr["simulated_in_band"]) == (2, 2, 6)
     sg = rr["scene_generations"]
     assert {k for k, v in sg.items() if v["agree"]} == {"sibenik/1", "conference/1"}
     assert sg["sibenik/2"]["fastest"] == {"events": "speculative_1", "isolated": "dynamic_fetch_warp",
                                           "queued": "dynamic_fetch_warp"}
     c1 = sg["conference/1"]
-    assert c1["fastest"]["queued"] == "while_while" and c1["fastest_simulated"] == "speculative_1"
-    assert c1["tied"] == ["while_while", "speculative_1"]
+    assert c1["fastest"]["queued"] == c1["fastest_simulated"] == "while_while"
+    assert c1["tied"] == ["while_while", "speculative_1"] and c1["simulated_gap"] == 0.0
     w, s1 = (q["configs"][f"conference/1/{k}"]["queued"]["mrays_per_s"] for k in ("while_while", "speculative_1"))
     assert (round(w), round(s1)) == (3952, 3845)
-    assert c1["simulated_gap"] == pytest.approx(1 - 4267 / 4359, abs=5e-4)
-    # the card agrees with itself better than the simulator agrees with it
-    assert min(v["spearman_gpu"] for v in sg.values()) == pytest.approx(0.93, abs=0.005)
-    assert max(v["spearman_sim"] for v in sg.values()) == pytest.approx(0.93, abs=0.005)
+    before = G.ranking_reproducibility(m, _load("timing_simulated_pre_vote.json"), q)["scene_generations"]
+    assert before["conference/1"]["fastest_simulated"] == "speculative_1"
+    assert before["conference/1"]["simulated_gap"] == pytest.approx(1 - 4267 / 4359, abs=5e-4)
+    # the card agrees with itself better than the simulator agrees with it (Spearman 0.93-0.98 against
+    # 0.78-0.93 per scene-generation)
+    assert min(v["spearman_gpu"] for v in sg.values()) == pytest.approx(0.934, abs=0.001)
+    assert max(v["spearman_sim"] for v in sg.values()) == pytest.approx(0.925, abs=0.001)
+    assert min(v["spearman_sim"] for v in sg.values()) == pytest.approx(0.776, abs=0.001)
     text = (ROOT / "docs" / "hardware_correlation.md").read_text()
     assert G.doc_block(text, G.RANK_DOC_BEGIN, G.RANK_DOC_END).strip() == G.ranking_markdown(rr).strip()
     with pytest.raises(ValueError, match="one card with itself"):
         G.ranking_reproducibility(m, sim, _load("timing_queued_h200.json"))
+
+
+def test_389_the_ports_warp_vote_adopted():
+    """The 42 configurations of the 7 kernels with postpone slots simulated again with the ports' warp vote
+    (build_kernel's port_warp_vote: ballot, warpsync of 7 cycles, vote per step); the other 42 records are
+    the same ones as before (timing_simulated_pre_vote.json). Within 15% by events 58 -> 62 of 84, without
+    the launch latency 80 -> 79; the GPU executes 1.024x -> 1.006x these kernels' simulated warp
+    instructions (median over their 42 profiled configurations); Conference's primary rays name the card's
+    fastest kernel (while-while 4267 against speculative_1 4359 -> 4237 simulated Mrays/s)."""
+    m, n, q = _load("timing_measured.json"), _load("timing_ncu.json"), _load("timing_queued_h100.json")
+    now, pre = _load("timing_simulated.json"), _load("timing_simulated_pre_vote.json")
+    assert set(now) == set(pre) and len(now) == 84
+    changed = {k for k in now if now[k] != pre[k]}
+    assert changed == {k for k in now if k.split("/")[2].split("@")[0] in G.SPECULATIVE} and len(changed) == 42
+    assert all(now[k]["validated"] and now[k]["port_warp_vote"] and not pre[k].get("port_warp_vote") for k in changed)
+    # 2 instructions more per step: every changed configuration executes more warp instructions
+    assert all(now[k]["warp_insts"] > pre[k]["warp_insts"] for k in changed)
+    rows = {r["group"]: r for r in G.adoption_rows(m, n, now, pre, G.COMPARED_SMS, q)}
+    assert (rows["all"]["before"]["within_15pct"], rows["all"]["after"]["within_15pct"]) == (58, 62)
+    assert (rows["all"]["before"]["queued_within_15pct"], rows["all"]["after"]["queued_within_15pct"]) == (80, 79)
+    ratio = [float(np.median([r["measured"]["warp_insts"] / r["simulated"]["warp_insts"]
+                              for r in G.compare(m, n, sim, G.COMPARED_SMS)["rows"]
+                              if r["kernel"] in G.SPECULATIVE and "warp_insts" in r["measured"]])) for sim in (pre, now)]
+    assert [round(x, 3) for x in ratio] == [1.024, 1.006]
+    sp = {k: round(now[f"conference/1/{k}@132"]["mrays_per_s"]) for k in ("while_while", "speculative_1")}
+    assert sp == {"while_while": 4267, "speculative_1": 4237}
+    assert round(pre["conference/1/speculative_1@132"]["mrays_per_s"]) == 4359
+    text = (ROOT / "docs" / "hardware_correlation.md").read_text()
+    assert G.doc_block(text, G.VOTE_DOC_BEGIN, G.VOTE_DOC_END).strip() == G.warp_vote_markdown(m, n, now, pre, q).strip()

@@ -623,13 +623,19 @@ def test_385_grid_samples_on_the_whole_card_and_the_lone_warp():
     occupancy_single_grid_samples.json: the lone warps of the persistent kernel with the current model
     and grid samples: the issue cycle is 0.90-1.01 per warp instruction (ncu: 1.00; the old rule 0.16)."""
     new = _load("timing_simulated_warp_states.json")
-    old = _load("timing_simulated.json")
+    current = _load("timing_simulated.json")
+    old = _load("timing_simulated_pre_vote.json")  # every record sampled by the old rule
     # the 12 of the stall table, and since the evening run the other 32 depth-first configurations of
-    # generations 1 and 2 (both scenes, 8 kernels each), on the device's CPUs with this stop's engine
+    # generations 1 and 2 (both scenes, 8 kernels each), on the device's CPUs with this stop's engine; the
+    # 30 of them with postpone slots are the ports' warp vote's records since (test_389), the very records
+    # of timing_simulated.json
     assert len(new) == 44 and all(v["validated"] and v["n_sm"] == 132 for v in new.values())
     assert sum(k.split("/")[1] in "12" for k in new) == 40
+    assert sum(v.get("port_warp_vote", False) for v in new.values()) == 30
     for k, v in new.items():
-        assert v["cycles"] == old[k]["cycles"] and v["warp_insts"] == old[k]["warp_insts"], k
+        assert v["cycles"] == current[k]["cycles"] and v["warp_insts"] == current[k]["warp_insts"], k
+        if not v.get("port_warp_vote"):
+            assert v["cycles"] == old[k]["cycles"], k
         ws = v["warp_states"]
         share = ws["selected"] / sum(ws.values())
         issue_rate = v["scheduler_states"]["issued"] / sum(ws.values())  # issue slots per resident warp-cycle
@@ -642,7 +648,7 @@ def test_385_grid_samples_on_the_whole_card_and_the_lone_warp():
     # per generation, over every depth-first configuration with grid samples (the generated block's last
     # stall table): primary rays (20) not_selected 0.24 GPU / 0.38 simulated, scoreboard 0.25 / 0.16
     text = (ROOT / "docs" / "hardware_correlation.md").read_text()
-    assert "| 1 (20) | 0.26 / 0.27 | 0.25 / 0.16 | 0.15 / 0.12 | 0.24 / 0.38 | 0.07 / 0.07 |" in text
+    assert "| 1 (20) | 0.26 / 0.26 | 0.25 / 0.16 | 0.15 / 0.12 | 0.24 / 0.38 | 0.07 / 0.07 |" in text
     meas = _load("occupancy_measured.json")
     lone = OS.single_breakdown(meas, _load("occupancy_single_grid_samples.json"))
     assert len(lone) == 3

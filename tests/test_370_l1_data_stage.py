@@ -122,7 +122,8 @@ def test_375_the_two_l1_stage_models_part_on_the_mixed_chase():
 def test_376_the_pipelined_data_stage_on_the_whole_card():
     """The data stage pipelined beside the tag stage (the H100 preset from 2026-12-24 11:00 until the
     mixed chase measured it, test_377: timing_simulated_pipelined.json) against the one-stage records
-    (timing_simulated.json, the presets' own): every record validated, the docs block what the files
+    (timing_simulated_pre_vote.json, the presets' own with the same programs: the ports' warp vote came
+    after, test_389): every record validated, the docs block what the files
     give, and the L1's busier stage closer to ncu's L1TEX throughput with the pipelined stage (median
     absolute difference over the profiled configurations: one stage 0.085, pipelined 0.030, largest
     0.220 against 0.088), which the chase shows is not how the L1 times its requests."""
@@ -130,7 +131,7 @@ def test_376_the_pipelined_data_stage_on_the_whole_card():
     from simt_sim.config import H100, H200
 
     assert not H100.l1_data_stage_pipelined and not H200.l1_data_stage_pipelined
-    one, pipe = _load("timing_simulated.json"), _load("timing_simulated_pipelined.json")
+    one, pipe = _load("timing_simulated_pre_vote.json"), _load("timing_simulated_pipelined.json")
     assert set(pipe) == set(one) and len(pipe) == 84
     assert all(r["validated"] and r["config"]["l1_data_stage_pipelined"] for r in pipe.values())
     assert not any(r["config"].get("l1_data_stage_pipelined") for r in one.values())

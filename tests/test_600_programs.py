@@ -509,8 +509,8 @@ def test_632_port_tris_reload_is_the_same_traversal(kernel):
 def test_633_port_warp_vote_is_the_same_traversal(kernel):
     """build_kernel(..., port_warp_vote=True): the speculative step's vote as the port's
     __any_sync(__activemask(), ...) runs on sm_90 (VOTE.ANY R, PT, PT; WARPSYNC R; the vote): a ballot of
-    a true predicate and a mov reading it right before the vote.any, the true predicate set once in the
-    fetch region. 3 instructions more in all (pset + ballot + mov), 2 of them per step, the same hits and
+    a true predicate and a warpsync of it right before the vote.any, the true predicate set once in the
+    fetch region. 3 instructions more in all (pset + ballot + warpsync), 2 of them per step, the same hits and
     the same steps lane for lane on a persistent-free kernel; while-while (no postpone slots) is unchanged."""
     args = (True, True, True, True, True)  # two-operand min/max, the port's step, test, ray setup, reload
     progs = [DF.build_kernel(kernel, *args, port_warp_vote=v) for v in (False, True)]
@@ -520,7 +520,7 @@ def test_633_port_warp_vote_is_the_same_traversal(kernel):
     assert count(progs[1], "fetch") - count(progs[0], "fetch") == 1
     ops = [i.op for i in progs[1].instructions()]
     v = ops.index("vote.any")
-    assert ops[v - 2:v + 2] == ["ballot", "mov", "vote.any", "brk"]
+    assert ops[v - 2:v + 2] == ["ballot", "warpsync", "vote.any", "brk"]
     ww = [DF.build_kernel("while_while", *args, port_warp_vote=x) for x in (False, True)]
     assert [i.op for i in ww[0].instructions()] == [i.op for i in ww[1].instructions()]
     work = _work("default")

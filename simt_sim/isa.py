@@ -150,9 +150,9 @@ def _rows() -> list[Op]:
         Op(76, "shfl.xor", ("d", "a", "b?"), A, LAT_ALU, doc="d = a of lane (lane ^ b)"),
         Op(77, "s2r", ("d", "sr"), A, LAT_ALU, doc="d = special register"),
         Op(78, "ldparam", ("d", "i"), A, LAT_CONST, doc="d = kernel parameter word i (constant bank)"),
-        Op(79, "warpsync", ("a",), A, LAT_SYNC, doc="wait until the lanes of mask a have converged (the IPDOM "
-           "stack has reconverged them already: no effect on values); the warp's next instruction issues "
-           "`warpsync_latency` cycles later"),
+        Op(79, "warpsync", ("a",), A, LAT_SYNC, doc="sync the lanes of mask a (under the IPDOM stack the "
+           "running lanes are the converged ones; a is read, a scoreboard dependency, but not compared with "
+           "them): no effect on values; the warp's next instruction issues `warpsync_latency` cycles later"),
     ]
     code = 80
     for space in (SPACE_GLOBAL, SPACE_LOCAL, SPACE_SHARED, SPACE_RO):

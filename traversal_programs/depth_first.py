@@ -545,7 +545,7 @@ def build_kernel(spec: KernelSpec | str, two_operand_minmax: bool = False, port_
     _port_reciprocal one after another (derive_ray_registers), the same values. port_tris_reload (needs
     port_triangle_test): the triangle pointer re-read from the constant bank per triangle where the
     kernel's port does (PORT_TRIS_RELOAD). port_warp_vote: the speculative step's vote as the port's
-    __any_sync(__activemask(), ...) runs (_postpone: the active mask voted and read first)."""
+    __any_sync(__activemask(), ...) runs (_postpone: the active mask voted and warp-synced first)."""
     if isinstance(spec, str):
         if spec not in KERNELS:
             raise ValueError(f"unknown kernel {spec!r}; choose one of {sorted(KERNELS)}")

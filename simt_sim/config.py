@@ -28,7 +28,7 @@ import dataclasses
 import json
 import math
 import numbers
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 POLICIES = ("lrr", "gto", "two_level")
 

@@ -20,7 +20,7 @@ from . import knobs as K
 from . import memory as M
 from . import state as S
 from .config import GPUConfig, POLICIES
-from .program import MAX_DEPS, Program
+from .program import Program
 from .stats import KernelStats
 
 NULL_GUARD = 256

@@ -1073,7 +1073,6 @@ def simulate(prog, icfg, fcfg, warps, blocks, sch, ms, ctrs, scr):
     """The jitted entry of a launch: run (or resume) it. Returns RUN_DONE, RUN_ERROR (ctrs.err
     says what) or RUN_PAUSED after icfg[IC_PAUSE_STEPS] scheduler visits (call again to go on)."""
     n_sm = icfg[K.IC_N_SM]
-    W = icfg[K.IC_MAX_WARPS]
     NS = icfg[K.IC_N_SCHED]
     BPS = icfg[K.IC_BLOCKS_PER_SM]
     WPB = icfg[K.IC_WARPS_PER_BLOCK]

@@ -317,9 +317,6 @@ def memory_op(op, mod, d, a, b, c, imm, g, sm, sched, mask, cycle, icfg, fcfg, m
     mem_u = ms.mem_u
     shared_u = ms.shared_u
     word_buf = scr.word
-    seg_buf = scr.seg
-    sec_buf = scr.sec
-    line_buf = scr.line
     out = scr.mem_out
     mem_ctr = ctrs.mem_ctr
     mem_fctr = ctrs.mem_fctr

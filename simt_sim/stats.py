@@ -7,8 +7,6 @@ import os
 import tempfile
 from dataclasses import asdict, dataclass, field
 
-import numpy as np
-
 from . import engine as E
 from . import memory as M
 

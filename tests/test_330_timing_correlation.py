@@ -526,6 +526,9 @@ def test_389_the_ports_warp_vote_adopted():
     instructions (median over their 42 profiled configurations); Conference's primary rays name the card's
     fastest kernel (while-while 4267 against speculative_1 4359 -> 4237 simulated Mrays/s)."""
     m, n, q = _load("timing_measured.json"), _load("timing_ncu.json"), _load("timing_queued_h100.json")
+    from traversal_programs import depth_first as DF
+
+    assert G.SPECULATIVE == {k for k, v in DF.KERNELS.items() if v.postpone > 0}  # the kernels with the vote
     now, pre = _load("timing_simulated.json"), _load("timing_simulated_pre_vote.json")
     assert set(now) == set(pre) and len(now) == 84
     changed = {k for k in now if now[k] != pre[k]}

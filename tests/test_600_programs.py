@@ -62,6 +62,22 @@ def _trace_checked(kernel, prog, work, gen, batch_phase, label, **batch_options)
     return run, stats
 
 
+def _same_hits_counting(kernel, progs, gen_index, label, counted):
+    """Trace each of `progs` (variants of one depth-first kernel) on the default scene's generation
+    gen_index, each checked against the reference and all with bit-identical hits; returns per program
+    the per-pc counters named in `counted`: (opname, region, imm or None, counter) -> the counter at that
+    opcode's first pc in the region."""
+    work = _work("default")
+    gen = work.rays(0, gen_index)
+    runs = []
+    for prog in progs:
+        run, _ = _trace_checked(kernel, prog, work, gen, None, label)
+        runs.append((run.tri, run.t.view(np.uint32),
+                     [int(run.stats.per_pc[c][_first_pc(prog, op, region, imm=imm)]) for op, region, imm, c in counted]))
+    assert all(np.array_equal(runs[0][0], r[0]) and np.array_equal(runs[0][1], r[1]) for r in runs[1:])
+    return [r[2] for r in runs]
+
+
 def _first_pc(prog, opname, region, imm=None):
     for pc, ins in enumerate(prog.instructions()):
         if ins.op == opname and prog.regions[ins.region] == region and (imm is None or ins.imm == imm):
@@ -493,16 +509,10 @@ def test_632_port_tris_reload_is_the_same_traversal(kernel):
     ops = [i.op for i in progs[1].instructions() if progs[1].regions[i.region] == "intersection"]
     brk = ops.index("brk")  # the terminator's break: the early re-read follows it
     assert (ops[brk + 1] == "ldparam") == (kernel == "while_while")
-    work = _work("default")
-    gen = work.rays(0, 3)
-    runs = []
-    for prog in progs:
-        run, _ = _trace_checked(kernel, prog, work, gen, None, "port_tris_reload")
-        row0 = _first_pc(prog, "ld.ro.v4", "intersection", imm=0)
-        runs.append((run.tri, run.t.view(np.uint32), int(run.stats.per_pc["thread_insts"][row0])))
-    assert np.array_equal(runs[0][0], runs[1][0]) and np.array_equal(runs[0][1], runs[1][1])
+    row0 = _same_hits_counting(kernel, progs, 3, "port_tris_reload",
+                               [("ld.ro.v4", "intersection", 0, "thread_insts")])
     if kernel == "while_while":
-        assert runs[0][2] == runs[1][2] > 0
+        assert row0[0] == row0[1] and row0[0][0] > 0
 
 
 @pytest.mark.parametrize("kernel", ["speculative_1", "dynamic_fetch_50"])
@@ -523,15 +533,7 @@ def test_633_port_warp_vote_is_the_same_traversal(kernel):
     assert ops[v - 2:v + 2] == ["ballot", "warpsync", "vote.any", "brk"]
     ww = [DF.build_kernel("while_while", *args, port_warp_vote=x) for x in (False, True)]
     assert [i.op for i in ww[0].instructions()] == [i.op for i in ww[1].instructions()]
-    work = _work("default")
-    gen = work.rays(0, 2)
-    runs = []
-    for prog in progs:
-        run, _ = _trace_checked(kernel, prog, work, gen, None, "port_warp_vote")
-        step = _first_pc(prog, "ld.ro.v4", "traversal", imm=0)
-        vote = _first_pc(prog, "vote.any", "traversal")
-        runs.append((run.tri, run.t.view(np.uint32), int(run.stats.per_pc["thread_insts"][step]),
-                     int(run.stats.per_pc["warp_insts"][vote])))
-    assert np.array_equal(runs[0][0], runs[1][0]) and np.array_equal(runs[0][1], runs[1][1])
+    steps_votes = _same_hits_counting(kernel, progs, 2, "port_warp_vote", [
+        ("ld.ro.v4", "traversal", 0, "thread_insts"), ("vote.any", "traversal", None, "warp_insts")])
     if kernel == "speculative_1":  # fixed warps: the same steps and votes
-        assert runs[0][2:] == runs[1][2:] and runs[0][3] > 0
+        assert steps_votes[0] == steps_votes[1] and steps_votes[0][1] > 0

@@ -106,8 +106,8 @@ class _Ray:
         self.stride_reloaded = False  # inside the port's step: the global stack's stride re-read per use
         self.triangle_test = "study"  # or the port's (TRIANGLE_TESTS, _intersect_leaf)
         self.port_ray_setup = False  # 1/d as the port's SASS computes it (derive_ray_registers)
-        self.port_warp_vote = None  # a true predicate (SASS's PT) where the speculative step's vote runs as
-        # the port's SASS does (_postpone; build_kernel's port_warp_vote)
+        self.vote_pt = None  # a true predicate (SASS's PT) where the speculative step's vote runs as the
+        # port's SASS does (_postpone; build_kernel's port_warp_vote); None: the study's vote
 
 
 def _setup_ray(b: KernelBuilder, r: _Ray, ray_index: Reg, stack_base: int, guard=None):
@@ -477,10 +477,10 @@ def _postpone(b: KernelBuilder, r: _Ray):
         has_room = b.isetp("ge", r.slots[-1], 0)
         _park_leaf(b, r, b.pand(b.isetp("lt", r.node, 0), has_room))
         want = b.isetp("ge", r.slots[0], 0)
-        if r.port_warp_vote is not None:
+        if r.vote_pt is not None:
             # the port's __any_sync(__activemask(), ...): VOTE.ANY R, PT, PT (the active mask), WARPSYNC R
             # (a read of it), then the vote
-            active = b.ballot(r.port_warp_vote)
+            active = b.ballot(r.vote_pt)
             b.warpsync(active)
         need_leaf = b.vote_any(want)
         b.break_(guard=~need_leaf)
@@ -568,7 +568,7 @@ def build_kernel(spec: KernelSpec | str, two_operand_minmax: bool = False, port_
     r.port_ray_setup = port_ray_setup
     if port_warp_vote and spec.postpone > 0:
         with b.region("fetch"):
-            r.port_warp_vote = b.pset(True)  # once: SASS's PT costs no instruction
+            r.vote_pt = b.pset(True)  # once: SASS's PT costs no instruction
     if not spec.persistent:
         with b.region("fetch"):
             ray_index = b.global_thread_id()
